@@ -1,0 +1,1 @@
+"""Convex and relaxed scheduling programs (cvxpy); each one a Scheme. Populated by the formulations issue."""

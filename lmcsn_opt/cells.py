@@ -1,0 +1,98 @@
+"""H3 hexagonal cells: tiling of target areas, centres, true areas, rings, hotspots.
+
+This module holds the project's only h3 import (h3-py v4). Cells are H3 index
+strings; arrays of them are numpy object arrays in a fixed, sorted order so that
+every run lists them identically.
+
+Reference: Uber H3 v4 API (``polygon_to_cells`` with centre containment,
+``cell_area`` in km^2 on the authalic sphere, ``grid_disk``, ``cell_to_children``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import h3
+
+
+
+def box_polygon(lat_min_deg: float, lat_max_deg: float, lon_min_deg: float, lon_max_deg: float):
+    """H3 polygon of a latitude/longitude box (vertices in (lat, lng) order)."""
+    return h3.LatLngPoly([(lat_min_deg, lon_min_deg), (lat_min_deg, lon_max_deg),
+                          (lat_max_deg, lon_max_deg), (lat_max_deg, lon_min_deg)])
+
+
+def tile_box(lat_min_deg: float, lat_max_deg: float, lon_min_deg: float, lon_max_deg: float,
+             resolution: int) -> np.ndarray:
+    """H3 cells whose centre lies in the box, sorted. Shape [cell] (object array of str)."""
+    cells = h3.polygon_to_cells(box_polygon(lat_min_deg, lat_max_deg, lon_min_deg, lon_max_deg), resolution)
+    return np.array(sorted(cells), dtype=object)
+
+
+def expand_box_deg(lat_min_deg, lat_max_deg, lon_min_deg, lon_max_deg, margin_km: float):
+    """The box grown by margin_km on every side (latitude by margin/111.2 km per deg, longitude at the
+    box's poleward edge so the margin is at least margin_km everywhere)."""
+    dlat = margin_km / 111.195
+    lat_lo, lat_hi = max(lat_min_deg - dlat, -89.0), min(lat_max_deg + dlat, 89.0)
+    edge = max(abs(lat_lo), abs(lat_hi))
+    dlon = min(margin_km / (111.195 * np.cos(np.deg2rad(edge))), 180.0)
+    return lat_lo, lat_hi, lon_min_deg - dlon, lon_max_deg + dlon
+
+
+def centres_deg(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cell centre latitude and longitude (deg). Shapes [cell], [cell]."""
+    ll = np.array([h3.cell_to_latlng(c) for c in cells], dtype=float).reshape(-1, 2)
+    return ll[:, 0], ll[:, 1]
+
+
+def areas_m2(cells: np.ndarray) -> np.ndarray:
+    """True cell areas (h3.cell_area), m^2. Shape [cell]."""
+    return np.array([h3.cell_area(c, "m^2") for c in cells], dtype=float)
+
+
+def boundary_deg(cell: str) -> np.ndarray:
+    """Cell boundary vertices [(lat, lon), ...] in degrees. Shape [vertex, 2]."""
+    return np.array(h3.cell_to_boundary(cell), dtype=float)
+
+
+def disk(cell: str, k: int) -> list[str]:
+    """All cells within grid distance k of a cell (k = 1: the cell and its neighbour ring)."""
+    return list(h3.grid_disk(cell, k))
+
+
+def neighbour_index(cells: np.ndarray, k: int = 1) -> list[np.ndarray]:
+    """For each cell, indices (into ``cells``) of the cells of its ring at grid distance exactly k that
+    belong to the same set. List over cells of int arrays."""
+    pos = {c: i for i, c in enumerate(cells)}
+    out = []
+    for c in cells:
+        ring = h3.grid_ring(c, k)
+        out.append(np.array(sorted(pos[r] for r in ring if r in pos), dtype=int))
+    return out
+
+
+def children(cells: np.ndarray, offset: int) -> np.ndarray:
+    """Sample-point cells: the H3 children ``offset`` resolutions finer of each cell (offset 0: the cell
+    itself). Shape [cell, point] object array; hexagons have 7**offset children (pentagons fewer: padded
+    with the centre child)."""
+    if offset == 0:
+        return np.asarray(cells, dtype=object)[:, None]
+    n = 7**offset
+    rows = []
+    for c in cells:
+        ch = sorted(h3.cell_to_children(c, h3.get_resolution(c) + offset))
+        centre = h3.cell_to_center_child(c, h3.get_resolution(c) + offset)
+        ch = [centre] + [x for x in ch if x != centre]
+        ch += [centre] * (n - len(ch))
+        rows.append(ch[:n])
+    return np.array(rows, dtype=object)
+
+
+def pick_hotspots(cells: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of n distinct hotspot cells drawn uniformly (seeded generator). Shape [n], sorted."""
+    n = min(n, len(cells))
+    return np.sort(rng.choice(len(cells), size=n, replace=False))
+
+
+def edge_length_m(resolution: int) -> float:
+    """Average hexagon edge length at a resolution (h3 v4), m."""
+    return float(h3.average_hexagon_edge_length(resolution, "m"))

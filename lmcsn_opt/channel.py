@@ -1,0 +1,75 @@
+"""TR 38.811 path-loss parts, shadow fading, atmospheric absorption and noise from the UE's G/T.
+
+Path loss (dB): PL = FSPL + SF + L_atm + L_scint_other (TR 38.811 eq. 6.6-1, SPEC section 1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .constants import BOLTZMANN_DBW_PER_K_HZ
+
+# TR 38.811 V15.4.0 Tables 6.6.2-1 (dense urban), 6.6.2-2 (urban), 6.6.2-3 (suburban and rural):
+# LOS shadow-fading standard deviation (dB) at elevations 10, 20, ..., 90 deg.
+SF_ELEVATIONS_DEG = np.arange(10.0, 91.0, 10.0)
+SF_LOS_SIGMA_DB = {
+    "s_band": {
+        "dense_urban": np.array([3.5, 3.4, 2.9, 3.0, 3.1, 2.7, 2.5, 2.3, 1.2]),
+        "urban": np.array([4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0]),
+        "suburban_rural": np.array([1.79, 1.14, 1.14, 0.92, 1.42, 1.56, 0.85, 0.72, 0.72]),
+    },
+    "ka_band": {
+        "dense_urban": np.array([2.9, 2.4, 2.7, 2.4, 2.4, 2.7, 2.6, 2.8, 0.6]),
+        "urban": np.array([4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0]),
+        "suburban_rural": np.array([1.9, 1.6, 1.9, 2.3, 2.7, 3.1, 3.0, 3.6, 0.4]),
+    },
+}
+ENVIRONMENTS = ("dense_urban", "urban", "suburban_rural")
+
+
+def fspl_db(distance_m, carrier_hz):
+    """Free-space path loss, TR 38.811 eq. 6.6-2: 32.45 + 20 log10(f_c[GHz]) + 20 log10(d[m])."""
+    return 32.45 + 20.0 * np.log10(carrier_hz / 1e9) + 20.0 * np.log10(np.asarray(distance_m))
+
+
+def band_of(carrier_hz: float) -> str:
+    """Which TR 38.811 table applies: the S-band one below 6 GHz (tables given for 2-4 GHz),
+    the Ka-band one above."""
+    return "s_band" if carrier_hz < 6e9 else "ka_band"
+
+
+def shadow_sigma_db(elevation_rad, environment: str, carrier_hz: float):
+    """LOS shadow-fading sigma (dB) versus elevation, linear interpolation in the TR 38.811 table
+    (clamped to its 10..90 deg range)."""
+    if environment not in ENVIRONMENTS:
+        raise ValueError(f"unknown environment {environment!r}; allowed: {', '.join(ENVIRONMENTS)}")
+    table = SF_LOS_SIGMA_DB[band_of(carrier_hz)][environment]
+    return np.interp(np.degrees(elevation_rad), SF_ELEVATIONS_DEG, table)
+
+
+def shadow_fading_db(elevation_rad, environment: str, carrier_hz: float, rng: np.random.Generator,
+                     model: str = "tr38811_los"):
+    """Shadow fading draws (dB), zero-mean normal with the TR 38.811 LOS sigma; zeros for model "none".
+    Same shape as elevation_rad; one independent draw per entry."""
+    el = np.asarray(elevation_rad)
+    if model == "none":
+        return np.zeros(el.shape)
+    return rng.standard_normal(el.shape) * shadow_sigma_db(el, environment, carrier_hz)
+
+
+def atmospheric_loss_db(elevation_rad, zenith_db: float, model: str = "p676_cosecant"):
+    """Gaseous absorption on a slant path: zenith attenuation / sin(elevation) (ITU-R P.676 Annex 2,
+    eq. for elevations above about 5-10 deg; elevation clamped at 5 deg); zeros for model "none"."""
+    el = np.asarray(elevation_rad)
+    if model == "none":
+        return np.zeros(el.shape)
+    return zenith_db / np.sin(np.maximum(el, np.deg2rad(5.0)))
+
+
+def noise_dbw(g_over_t_db_per_k: float, bandwidth_hz: float, rx_gain_dbi: float = 0.0):
+    """Noise power referred to an isotropic receive antenna: k T W / G_R in dBW, from G/T.
+
+    Received signal powers in this toolkit are computed with 0 dBi at the UE (handheld, TR 38.821
+    Table 6.1.1.1-3: 0 dBi, G/T -33.6 dB/K); dividing the noise by G_R keeps SNR = EIRP - PL + G/T -
+    k - 10 log10(W) exact for any G_R."""
+    return BOLTZMANN_DBW_PER_K_HZ + 10.0 * np.log10(bandwidth_hz) - g_over_t_db_per_k - rx_gain_dbi

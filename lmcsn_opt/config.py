@@ -1,0 +1,422 @@
+"""Study files: TOML parsed into frozen, validated dataclasses.
+
+A study has the sections below; every key is declared once here, with its
+type, unit, default, allowed range and a one-line description. The same
+declarations validate user input and generate docs/CONFIG.md
+(``python -m lmcsn_opt.config > docs/CONFIG.md``), so the two cannot drift.
+
+Scenarios: ``[scenarios.NAME.SECTION]`` tables override keys of the base
+study; each scenario is validated like the base.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A bad study: names the key, the offending value and what is allowed."""
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"{key} = {value!r}: {allowed}")
+
+
+_MISSING = object()
+
+
+def _opt(default, doc, unit="", lo=None, hi=None, lo_open=False, choices=None, kind=None, item_choices=None):
+    """Declare one study key (dataclass field with validation metadata)."""
+    if kind is None:
+        kind = type(default).__name__ if default is not None else "float"
+    meta = dict(doc=doc, unit=unit, lo=lo, hi=hi, lo_open=lo_open, choices=choices, kind=kind,
+                item_choices=item_choices)
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda d=tuple(default): d, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class StudySection:
+    name: str = _opt("study", "Study name, used in reports.")
+    seed: int = _opt(1, "Study seed; every random draw derives from it (SeedSequence spawning).", lo=0)
+    epoch_utc: str = _opt("2025-01-01T00:00:00Z", "UTC epoch of the Walker elements and of t = 0 (ISO 8601).",
+                          kind="datetime")
+    description: str = _opt("", "Free text.")
+
+
+@dataclass(frozen=True)
+class ConstellationSection:
+    pattern: str = _opt("walker_delta", "Walker pattern (RAAN spread 360 deg for delta, 180 deg for star).",
+                        choices=("walker_delta", "walker_star"))
+    planes: int = _opt(60, "Number of orbital planes P.", lo=1, hi=1000)
+    sats_per_plane: int = _opt(30, "Satellites per plane S.", lo=1, hi=1000)
+    phasing: int = _opt(1, "Walker phasing factor F (0 .. P-1): inter-plane phase offset F*360/(P*S) deg.", lo=0)
+    inclination_deg: float = _opt(55.0, "Orbit inclination.", "deg", lo=0.0, hi=180.0)
+    altitude_km: float = _opt(508.0, "Circular orbit altitude above the WGS 84 equatorial radius.", "km",
+                              lo=150.0, hi=40000.0)
+    raan_spread_deg: float | None = _opt(None, "RAAN spread of the planes; default 360 (delta) or 180 (star).",
+                                         "deg", lo=0.0, hi=360.0, lo_open=True)
+    raan0_deg: float = _opt(0.0, "RAAN of plane 0.", "deg", lo=-360.0, hi=360.0)
+    propagator: str = _opt("j2", "Orbit propagator: two-body, secular J2, or SGP4 through skyfield/sgp4.",
+                           choices=("kepler", "j2", "sgp4"))
+
+
+@dataclass(frozen=True)
+class TimeSection:
+    n_snapshots: int = _opt(600, "Number of snapshots S.", lo=1, hi=1_000_000)
+    snapshot_s: float = _opt(10.0, "Snapshot length; topology is frozen inside a snapshot.", "s", lo=0.0, lo_open=True)
+    slot_s: float = _opt(0.001, "Slot length inside a snapshot (beam hopping and PF scheduling).", "s",
+                         lo=0.0, lo_open=True)
+    start_offset_s: float = _opt(0.0, "Time of snapshot 0 after the epoch.", "s", lo=0.0)
+
+
+@dataclass(frozen=True)
+class RadioSection:
+    carrier_ghz: float = _opt(3.65, "Carrier frequency f0.", "GHz", lo=0.1, hi=100.0)
+    bandwidth_mhz: float = _opt(30.0, "Channel bandwidth W.", "MHz", lo=0.0, lo_open=True, hi=10000.0)
+    ue_g_over_t_db_per_k: float = _opt(-33.62, "UE figure of merit G/T (antenna gain over system noise temperature).",
+                                       "dB/K", lo=-60.0, hi=40.0)
+    scintillation_and_other_loss_db: float = _opt(5.5, "Scintillation and other losses (fixed, added to path loss).",
+                                                  "dB", lo=0.0, hi=50.0)
+    atmospheric_model: str = _opt("p676_cosecant", "Atmospheric absorption: zenith attenuation times 1/sin(elevation)"
+                                  " (ITU-R P.676 Annex 2 slant path), or none.", choices=("p676_cosecant", "none"))
+    atmospheric_zenith_loss_db: float = _opt(0.04, "Zenith gaseous attenuation for p676_cosecant (ITU-R P.676-13"
+                                             " Fig. 10/11: about 0.04 dB at 3-4 GHz, standard atmosphere).",
+                                             "dB", lo=0.0, hi=20.0)
+    shadow_fading: str = _opt("tr38811_los", "Shadow fading: log-normal with TR 38.811 Table 6.6.2-1..3 LOS sigma"
+                              " versus elevation, or none.", choices=("tr38811_los", "none"))
+    environment: str = _opt("suburban_rural", "TR 38.811 environment for the shadow-fading table.",
+                            choices=("dense_urban", "urban", "suburban_rural"))
+    shadow_margin_db: float = _opt(3.0, "Shadowing margin of the analytical link budget (TR 38.821 Table 6.1.3.3-1).",
+                                   "dB", lo=0.0, hi=30.0)
+    elevation_mask_deg: float = _opt(10.0, "Minimum elevation for a satellite to see (serve or interfere at) a point.",
+                                     "deg", lo=0.0, hi=89.0)
+    element_pattern: str = _opt("tr38901", "Array element pattern: TR 38.901 Table 7.3-1, cos^q, or isotropic.",
+                                choices=("tr38901", "cos_q", "isotropic"))
+    element_max_gain_dbi: float = _opt(8.0, "Element peak gain (TR 38.901 Table 7.3-1: 8 dBi).", "dBi",
+                                       lo=-10.0, hi=30.0)
+    element_beamwidth_deg: float = _opt(65.0, "Element 3 dB beamwidth for tr38901 (Table 7.3-1: 65 deg).", "deg",
+                                        lo=1.0, hi=180.0)
+    element_sla_db: float = _opt(30.0, "Element side-lobe attenuation / front-back ratio for tr38901 (30 dB).", "dB",
+                                 lo=0.0, hi=100.0)
+    cos_q_exponent: float = _opt(1.0, "Exponent q of the cos^q element pattern (power).", lo=0.0, hi=50.0)
+    eirp_reference: str = _opt("array_boresight", "Where the configured EIRP density holds: at array boresight"
+                               " (steered beams lose scan gain) or at every beam's own peak.",
+                               choices=("array_boresight", "beam_peak"))
+
+
+@dataclass(frozen=True)
+class BeamSection:
+    beams_per_satellite: int = _opt(50, "Maximum number of simultaneously lit beams per satellite.", lo=1, hi=10000)
+    array_x: int = _opt(20, "Array elements along the satellite x axis (along-track).", lo=1, hi=1024)
+    array_y: int = _opt(20, "Array elements along the satellite y axis (cross-track).", lo=1, hi=1024)
+    eirp_density_dbw_per_mhz: float = _opt(41.41, "EIRP density per beam (see radio.eirp_reference).", "dBW/MHz",
+                                           lo=-50.0, hi=100.0)
+    h3_resolution: int = _opt(4, "H3 resolution of the cells these beams aim at.", lo=0, hi=10)
+
+
+def _broadcast_defaults():
+    return BeamSection(beams_per_satellite=5, array_x=7, array_y=7, eirp_density_dbw_per_mhz=32.29, h3_resolution=3)
+
+
+@dataclass(frozen=True)
+class AreaSection:
+    lat_min_deg: float = _opt(25.0, "Target area: southern latitude.", "deg", lo=-90.0, hi=90.0)
+    lat_max_deg: float = _opt(45.0, "Target area: northern latitude.", "deg", lo=-90.0, hi=90.0)
+    lon_min_deg: float = _opt(90.0, "Target area: western longitude.", "deg", lo=-180.0, hi=180.0)
+    lon_max_deg: float = _opt(110.0, "Target area: eastern longitude.", "deg", lo=-180.0, hi=180.0)
+    interference_margin_km: float = _opt(600.0, "Width of the ring of service cells around the target area on which"
+                                         " interfering satellites light their (background) beams.", "km",
+                                         lo=0.0, hi=5000.0)
+
+
+@dataclass(frozen=True)
+class CellsSection:
+    sample_resolution_offset: int = _opt(1, "UE sample points per cell: centres of the H3 children this many"
+                                         " resolutions finer (0: the centre only, 1: 7 points, 2: 49).", lo=0, hi=3)
+    candidate_satellites_per_cell: int = _opt(3, "Candidate serving links per target service cell: its highest-"
+                                              "elevation visible satellites.", lo=1, hi=50)
+    n_asset_threshold_db: float = _opt(-6.0, "SSB SNR above which a satellite counts toward N-asset coverage.", "dB",
+                                       lo=-50.0, hi=50.0)
+    n_hotspots: int = _opt(10, "Hotspot service cells picked at random (seeded) in the target area.", lo=0)
+    ring_neighbours: int = _opt(6, "Nearest satellites of each target satellite that must be interfering"
+                                " satellites (the full-ring check).", lo=1, hi=50)
+
+
+@dataclass(frozen=True)
+class TrafficSection:
+    model: str = _opt("poisson_sessions", "Traffic model: Poisson sessions of fixed-size packets, or full buffer.",
+                      choices=("poisson_sessions", "full_buffer"))
+    ue_per_hotspot_cell: int = _opt(500, "UEs per hotspot service cell.", lo=0)
+    ue_per_cell: int = _opt(100, "UEs per non-hotspot service cell.", lo=0)
+    session_interarrival_s: float = _opt(300.0, "Mean time between session arrivals per UE (rate = 1/this).", "s",
+                                         lo=0.0, lo_open=True)
+    session_mean_duration_s: float = _opt(30.0, "Mean session duration (exponential).", "s", lo=0.0, lo_open=True)
+    packet_size_mbyte: float = _opt(0.5, "Packet (session payload) size.", "MByte", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class AccessSection:
+    prach_period_ms: float = _opt(80.0, "PRACH occasion period.", "ms", lo=0.0, lo_open=True)
+    preambles_handover: int = _opt(10, "Contention preambles reserved for handover per occasion.", lo=1)
+    preambles_initial: int = _opt(54, "Contention preambles for initial access per occasion.", lo=1)
+    max_preamble_transmissions: int = _opt(10, "Maximum preamble transmissions (TS 38.331 preambleTransMax n10).",
+                                           lo=1, hi=200)
+    attachment: str = _opt("rsrp", "UE attachment rule.", choices=("rsrp",))
+
+
+USER_PLANE_SCHEMES = ("round_robin", "greedy")
+CONTROL_PLANE_SCHEMES = ("nearest", "ssb_plan_nearest")
+
+
+@dataclass(frozen=True)
+class SchemesSection:
+    user_plane: tuple = _opt(["round_robin"], "User-plane (beam illumination) schemes to run.", kind="list[str]",
+                             item_choices=USER_PLANE_SCHEMES)
+    scheduler: str = _opt("proportional_fair", "Radio-resource scheduler inside a lit beam.",
+                          choices=("proportional_fair",))
+    control_plane: tuple = _opt(["nearest", "ssb_plan_nearest"], "Control-plane (access and mobility) schemes.",
+                                kind="list[str]", item_choices=CONTROL_PLANE_SCHEMES)
+
+
+SECTIONS: dict[str, type] = {
+    "study": StudySection,
+    "constellation": ConstellationSection,
+    "time": TimeSection,
+    "radio": RadioSection,
+    "service_beams": BeamSection,
+    "broadcast_beams": BeamSection,
+    "area": AreaSection,
+    "cells": CellsSection,
+    "traffic": TrafficSection,
+    "access": AccessSection,
+    "schemes": SchemesSection,
+}
+
+
+@dataclass(frozen=True)
+class Config:
+    """One fully resolved scenario of a study."""
+
+    scenario: str
+    study: StudySection = field(default_factory=StudySection)
+    constellation: ConstellationSection = field(default_factory=ConstellationSection)
+    time: TimeSection = field(default_factory=TimeSection)
+    radio: RadioSection = field(default_factory=RadioSection)
+    service_beams: BeamSection = field(default_factory=BeamSection)
+    broadcast_beams: BeamSection = field(default_factory=_broadcast_defaults)
+    area: AreaSection = field(default_factory=AreaSection)
+    cells: CellsSection = field(default_factory=CellsSection)
+    traffic: TrafficSection = field(default_factory=TrafficSection)
+    access: AccessSection = field(default_factory=AccessSection)
+    schemes: SchemesSection = field(default_factory=SchemesSection)
+
+    @property
+    def raan_spread_deg(self) -> float:
+        c = self.constellation
+        if c.raan_spread_deg is not None:
+            return c.raan_spread_deg
+        return 360.0 if c.pattern == "walker_delta" else 180.0
+
+    @property
+    def epoch(self) -> _dt.datetime:
+        return _parse_datetime(self.study.epoch_utc)
+
+
+@dataclass(frozen=True)
+class Study:
+    """A parsed study file: its path, content hash and resolved scenarios (in file order)."""
+
+    path: str
+    sha256: str
+    scenarios: dict[str, Config]
+
+    def scenario(self, name: str | None = None) -> Config:
+        if name is None:
+            return next(iter(self.scenarios.values()))
+        if name not in self.scenarios:
+            raise ConfigError("--scenario", name, "one of " + ", ".join(self.scenarios))
+        return self.scenarios[name]
+
+
+def _parse_datetime(text: str) -> _dt.datetime:
+    t = _dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=_dt.timezone.utc)
+    return t.astimezone(_dt.timezone.utc)
+
+
+def _describe(meta) -> str:
+    """Human text of what a key allows."""
+    kind = meta["kind"]
+    if meta["choices"]:
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    if kind == "list[str]":
+        return "a list of names from " + ", ".join(repr(c) for c in meta["item_choices"])
+    if kind == "datetime":
+        return "an ISO 8601 UTC time such as '2025-01-01T00:00:00Z'"
+    noun = {"int": "an integer", "float": "a number", "str": "a string", "bool": "true or false"}.get(kind, kind)
+    lo, hi = meta["lo"], meta["hi"]
+    parts = []
+    if lo is not None:
+        parts.append(("> " if meta["lo_open"] else ">= ") + f"{lo:g}")
+    if hi is not None:
+        parts.append(f"<= {hi:g}")
+    return noun + (" " + " and ".join(parts) if parts else "")
+
+
+def _check_value(key: str, value: Any, meta) -> Any:
+    kind = meta["kind"]
+    allowed = _describe(meta)
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(key, value, allowed)
+    elif kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(key, value, allowed)
+        value = float(value)
+    elif kind in ("str", "datetime"):
+        if not isinstance(value, str):
+            raise ConfigError(key, value, allowed)
+        if kind == "datetime":
+            try:
+                _parse_datetime(value)
+            except ValueError:
+                raise ConfigError(key, value, allowed) from None
+    elif kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(key, value, allowed)
+    elif kind == "list[str]":
+        if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+            raise ConfigError(key, value, "a non-empty " + allowed)
+        for v in value:
+            if v not in meta["item_choices"]:
+                raise ConfigError(key, v, allowed)
+        if len(set(value)) != len(value):
+            raise ConfigError(key, value, "names without repeats")
+        value = tuple(value)
+    if meta["choices"] and value not in meta["choices"]:
+        raise ConfigError(key, value, allowed)
+    if kind in ("int", "float"):
+        lo, hi = meta["lo"], meta["hi"]
+        if lo is not None and (value < lo or (meta["lo_open"] and value == lo)):
+            raise ConfigError(key, value, allowed)
+        if hi is not None and value > hi:
+            raise ConfigError(key, value, allowed)
+    return value
+
+
+def _build_section(name: str, cls: type, base, raw: Any, prefix: str):
+    key0 = f"{prefix}{name}"
+    if not isinstance(raw, dict):
+        raise ConfigError(key0, raw, "a table of keys")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    updates = {}
+    for k, v in raw.items():
+        if k not in fields:
+            raise ConfigError(f"{key0}.{k}", v, "a known key of [" + name + "]: " + ", ".join(fields))
+        updates[k] = _check_value(f"{key0}.{k}", v, fields[k].metadata)
+    return dataclasses.replace(base, **updates)
+
+
+def _cross_checks(cfg: Config, prefix: str) -> None:
+    a, c = cfg.area, cfg.constellation
+    if not a.lat_min_deg < a.lat_max_deg:
+        raise ConfigError(f"{prefix}area.lat_max_deg", a.lat_max_deg, f"a number > area.lat_min_deg ({a.lat_min_deg:g})")
+    if not a.lon_min_deg < a.lon_max_deg:
+        raise ConfigError(f"{prefix}area.lon_max_deg", a.lon_max_deg, f"a number > area.lon_min_deg ({a.lon_min_deg:g})")
+    if c.phasing > c.planes - 1:
+        raise ConfigError(f"{prefix}constellation.phasing", c.phasing, f"an integer from 0 to planes - 1 ({c.planes - 1})")
+    if cfg.time.slot_s > cfg.time.snapshot_s:
+        raise ConfigError(f"{prefix}time.slot_s", cfg.time.slot_s, f"a number <= time.snapshot_s ({cfg.time.snapshot_s:g})")
+
+
+def _resolve(raw: dict, base: Config | None, scenario: str, prefix: str) -> Config:
+    cfg = base if base is not None else Config(scenario=scenario)
+    updates = {}
+    for name, sub in raw.items():
+        if name not in SECTIONS:
+            raise ConfigError(f"{prefix}{name}", sub if not isinstance(sub, dict) else "[table]",
+                              "a known section: " + ", ".join(list(SECTIONS) + ["scenarios"]))
+        updates[name] = _build_section(name, SECTIONS[name], getattr(cfg, name), sub, prefix)
+    cfg = dataclasses.replace(cfg, scenario=scenario, **updates)
+    _cross_checks(cfg, prefix)
+    return cfg
+
+
+def parse_study(text: str, path: str = "<string>") -> Study:
+    """Parse and validate study TOML text; raises ConfigError on any bad key or value."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "TOML", f"valid TOML ({exc})") from None
+    scen_raw = raw.pop("scenarios", None)
+    base = _resolve(raw, None, "default", "")
+    scenarios: dict[str, Config] = {}
+    if scen_raw is None:
+        scenarios["default"] = base
+    else:
+        if not isinstance(scen_raw, dict) or not scen_raw:
+            raise ConfigError("scenarios", scen_raw, "a non-empty table of [scenarios.NAME] tables")
+        for name, over in scen_raw.items():
+            if not isinstance(over, dict):
+                raise ConfigError(f"scenarios.{name}", over, "a table of section overrides")
+            scenarios[name] = _resolve(over, base, name, f"scenarios.{name}.")
+    return Study(path=path, sha256=hashlib.sha256(text.encode()).hexdigest(), scenarios=scenarios)
+
+
+def load_study(path: str | Path) -> Study:
+    """Read, parse and validate a study file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError("STUDY", str(path), f"a readable study TOML file ({exc.strerror})") from None
+    return parse_study(text, str(p))
+
+
+def _toml_repr(v) -> str:
+    if v is None:
+        return "(pattern default)"
+    if isinstance(v, tuple):
+        return "`[" + ", ".join(_toml_repr(x).strip("`") for x in v) + "]`"
+    if isinstance(v, str):
+        return f'`"{v}"`'
+    if isinstance(v, bool):
+        return "`true`" if v else "`false`"
+    return f"`{v}`"
+
+
+def config_markdown() -> str:
+    """docs/CONFIG.md generated from the declarations above."""
+    out = ["# Study configuration reference", "",
+           "Generated from `lmcsn_opt/config.py` by `python -m lmcsn_opt.config > docs/CONFIG.md`;",
+           "a test checks that this file is current. Every key is optional; the default applies when it is absent.",
+           "Unknown keys, wrong types and out-of-range values stop the study with one line naming the key,",
+           "the value and what is allowed (CLI exit code 2).", "",
+           "Scenarios: a table `[scenarios.NAME.SECTION]` overrides keys of the base study for scenario NAME;",
+           "without any `[scenarios]` the study has one scenario called `default`.",
+           "Cross-checks: `area.lat_min_deg < area.lat_max_deg`, `area.lon_min_deg < area.lon_max_deg`,",
+           "`0 <= constellation.phasing <= planes - 1`, `time.slot_s <= time.snapshot_s`.", ""]
+    defaults = Config(scenario="default")
+    for name, cls in SECTIONS.items():
+        out += [f"## [{name}]", "", "| key | unit | default | allowed | meaning |", "|---|---|---|---|---|"]
+        sec = getattr(defaults, name)
+        for f in dataclasses.fields(cls):
+            m = f.metadata
+            d = getattr(sec, f.name)
+            out.append(f"| `{f.name}` | {m['unit'] or '-'} | {_toml_repr(d)} | {_describe(m)} | {m['doc']} |")
+        out.append("")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(config_markdown())

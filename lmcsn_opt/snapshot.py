@@ -1,0 +1,367 @@
+"""Scene (per scenario, time-invariant) and Snapshot (per snapshot): everything a scheme may look at.
+
+Scene: the target service cells (H3, service resolution) with centres, true areas and UE sample
+points; a margin ring of service cells around the target area on which interfering satellites light
+background beams; the broadcast (SSB) cells; hotspots; arrays, beam powers and noise.
+
+Snapshot: target and interfering satellites; candidate links (satellite, aimed cell); the transmit
+gain of every link toward every target cell its satellite sees (sparse CSR, [link, victim_cell]);
+path gains, SNR per link, SNR at the sample points of each link's cell; SSB SNR per (satellite,
+cell) and N-asset coverage per cell; elevations, slant ranges and delays.
+
+All powers are referred to a 0 dBi UE antenna with the noise from G/T (channel.noise_dbw), so
+SNR_lin = P_beam_w * G_tx_lin * path_gain_lin / noise_w and interference adds in the same units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import cells as cellmod
+from . import channel, geometry, seeds
+from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines, dirichlet_power
+from .constants import db_to_lin
+
+FLOAT = np.float32  # gains, SNRs and angles are stored in float32 (7 significant digits suffice)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Time-invariant part of a scenario (cells, hotspots, arrays, powers, noise)."""
+
+    cfg: object
+    box: tuple  # (lat_min, lat_max, lon_min, lon_max) deg
+    cells: np.ndarray  # [cell] H3 ids of the target service cells
+    cell_area_m2: np.ndarray  # [cell] true H3 area
+    cell_lat_deg: np.ndarray  # [cell]
+    cell_lon_deg: np.ndarray  # [cell]
+    cell_pos_m: np.ndarray  # [cell, 3] ECEF
+    cell_up: np.ndarray  # [cell, 3] local up
+    point_pos_m: np.ndarray  # [cell, point, 3] UE sample points (H3 children centres)
+    point_up: np.ndarray  # [cell, point, 3]
+    margin_cells: np.ndarray  # [margin] H3 ids of service cells around the target area
+    margin_pos_m: np.ndarray  # [margin, 3]
+    margin_up: np.ndarray  # [margin, 3]
+    bcells: np.ndarray  # [bcell] H3 ids of the broadcast (SSB) cells of the target area
+    bcell_pos_m: np.ndarray  # [bcell, 3]
+    cell_bcell: np.ndarray  # [cell] index of the broadcast cell whose centre is nearest each service cell
+    hotspots: np.ndarray  # [hotspot] indices into cells
+    service_array: PlanarArray
+    broadcast_array: PlanarArray
+    service_beam_power_w: float  # conducted power per service beam for eirp_reference = array_boresight
+    broadcast_beam_power_w: float
+    noise_w: float  # k T W / G_R over the channel bandwidth
+    carrier_hz: float
+    bandwidth_hz: float
+    mask_rad: float
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.cells.shape[0])
+
+    @property
+    def n_points(self) -> int:
+        return int(self.point_pos_m.shape[1])
+
+    @property
+    def target_area_m2(self) -> float:
+        return float(self.cell_area_m2.sum())
+
+
+def beam_power_w(eirp_density_dbw_per_mhz: float, bandwidth_hz: float, peak_gain_dbi: float) -> float:
+    """Conducted power per beam (W) so that the EIRP over the bandwidth equals the configured density
+    at the given gain: P = 10^((rho + 10 log10(W / 1 MHz) - G) / 10)."""
+    return float(db_to_lin(eirp_density_dbw_per_mhz + 10 * np.log10(bandwidth_hz / 1e6) - peak_gain_dbi))
+
+
+def build_scene(cfg) -> Scene:
+    """Tile the target area and its margin, place sample points, pick hotspots, set arrays and powers."""
+    a = cfg.area
+    box = (a.lat_min_deg, a.lat_max_deg, a.lon_min_deg, a.lon_max_deg)
+    res_s, res_b = cfg.service_beams.h3_resolution, cfg.broadcast_beams.h3_resolution
+    cells = cellmod.tile_box(*box, res_s)
+    if cells.size == 0:
+        raise ValueError(f"the target area {box} holds no H3 cell centre at resolution {res_s}")
+    lat, lon = cellmod.centres_deg(cells)
+    pos, up = geometry.geodetic_to_ecef(lat, lon)
+    pts = cellmod.children(cells, cfg.cells.sample_resolution_offset)
+    plat, plon = cellmod.centres_deg(pts.ravel())
+    ppos, pup = geometry.geodetic_to_ecef(plat, plon)
+    big = cellmod.expand_box_deg(*box, a.interference_margin_km)
+    ext = cellmod.tile_box(*big, res_s) if a.interference_margin_km > 0 else np.zeros(0, dtype=object)
+    margin = np.array(sorted(set(ext) - set(cells)), dtype=object)
+    mlat, mlon = cellmod.centres_deg(margin)
+    mpos, mup = geometry.geodetic_to_ecef(mlat, mlon)
+    bcells = cellmod.tile_box(*box, res_b)
+    blat, blon = cellmod.centres_deg(bcells)
+    bpos, _ = geometry.geodetic_to_ecef(blat, blon)
+    if bcells.size:
+        cell_bcell = np.argmax(pos @ bpos.T, axis=1)  # nearest broadcast centre (max dot product)
+    else:
+        cell_bcell = np.zeros(cells.size, dtype=int)
+    hot = cellmod.pick_hotspots(cells, cfg.cells.n_hotspots, seeds.rng_for(cfg.study.seed, seeds.SCENE, seeds.HOTSPOTS))
+    sarr = array_from_config(cfg.service_beams, cfg.radio)
+    barr = array_from_config(cfg.broadcast_beams, cfg.radio)
+    bw = cfg.radio.bandwidth_mhz * 1e6
+    k = pts.shape[1]
+    return Scene(
+        cfg=cfg, box=box, cells=cells, cell_area_m2=cellmod.areas_m2(cells), cell_lat_deg=lat, cell_lon_deg=lon,
+        cell_pos_m=pos, cell_up=up, point_pos_m=ppos.reshape(-1, k, 3), point_up=pup.reshape(-1, k, 3),
+        margin_cells=margin, margin_pos_m=mpos.reshape(-1, 3), margin_up=mup.reshape(-1, 3),
+        bcells=bcells, bcell_pos_m=bpos.reshape(-1, 3), cell_bcell=cell_bcell, hotspots=hot,
+        service_array=sarr, broadcast_array=barr,
+        service_beam_power_w=beam_power_w(cfg.service_beams.eirp_density_dbw_per_mhz, bw, sarr.peak_gain_dbi),
+        broadcast_beam_power_w=beam_power_w(cfg.broadcast_beams.eirp_density_dbw_per_mhz, bw, barr.peak_gain_dbi),
+        noise_w=float(db_to_lin(channel.noise_dbw(cfg.radio.ue_g_over_t_db_per_k, bw))),
+        carrier_hz=cfg.radio.carrier_ghz * 1e9, bandwidth_hz=bw, mask_rad=np.deg2rad(cfg.radio.elevation_mask_deg),
+    )
+
+
+def path_gain_lin(scene: Scene, elevation_rad, slant_m, sf_db):
+    """Linear path gain 10^(-PL/10), PL = FSPL + SF + atmospheric + scintillation/other (TR 38.811)."""
+    r = scene.cfg.radio
+    pl = (channel.fspl_db(slant_m, scene.carrier_hz) + sf_db
+          + channel.atmospheric_loss_db(elevation_rad, r.atmospheric_zenith_loss_db, r.atmospheric_model)
+          + r.scintillation_and_other_loss_db)
+    return np.power(10.0, -pl / 10.0)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Everything a scheme may look at in one snapshot. Satellite-indexed arrays use rows of
+    ``sat_interf`` (the interfering set, which contains the target set)."""
+
+    index: int
+    time_s: float
+    scene: Scene = field(repr=False)
+    sat_target: np.ndarray  # [target] satellite ids, nadir inside the target area
+    sat_interf: np.ndarray  # [interf] satellite ids visible from the target area (includes targets)
+    ring_missing: np.ndarray  # [k] ring neighbours of target satellites missing from sat_interf
+    elevation_rad: np.ndarray  # [interf, cell] float32
+    slant_m: np.ndarray  # [interf, cell] float32
+    visible: np.ndarray  # [interf, cell] bool, elevation >= mask
+    path_gain_lin: np.ndarray  # [interf, cell] float32, 0 where not visible (shadow fading included)
+    link_row: np.ndarray  # [link] row into sat_interf
+    link_cell: np.ndarray  # [link] aimed cell: index into scene.cells, or n_cells + index into margin_cells
+    link_u0: np.ndarray  # [link] steering direction cosine (array x)
+    link_v0: np.ndarray  # [link] steering direction cosine (array y)
+    link_power_w: np.ndarray  # [link] conducted power of the beam
+    link_snr_lin: np.ndarray  # [link] SNR at the aimed cell centre (no interference)
+    gain_lin: sp.csr_matrix  # [link, cell] tx array gain toward visible target cells (float32)
+    point_snr_lin: np.ndarray  # [target_link, point] SNR at the aimed cell's sample points (target-cell links)
+    ssb_snr_lin: np.ndarray  # [interf, cell] SSB SNR (broadcast beam on the cell's broadcast cell), 0 if not visible
+    n_asset: np.ndarray  # [cell] satellites with SSB SNR above the threshold
+    n_target_links: int  # links [0, n_target_links) aim at target cells, the rest at margin cells
+
+    def __post_init__(self):
+        ni, nc = self.sat_interf.size, self.scene.n_cells
+        nl = self.link_row.size
+        for name in ("elevation_rad", "slant_m", "visible", "path_gain_lin", "ssb_snr_lin"):
+            if getattr(self, name).shape != (ni, nc):
+                raise ValueError(f"Snapshot.{name} has shape {getattr(self, name).shape}, expected {(ni, nc)}")
+        for name in ("link_cell", "link_u0", "link_v0", "link_power_w", "link_snr_lin"):
+            if getattr(self, name).shape != (nl,):
+                raise ValueError(f"Snapshot.{name} has shape {getattr(self, name).shape}, expected ({nl},)")
+        if self.gain_lin.shape != (nl, nc):
+            raise ValueError(f"Snapshot.gain_lin has shape {self.gain_lin.shape}, expected {(nl, nc)}")
+        if self.point_snr_lin.shape != (self.n_target_links, self.scene.n_points):
+            raise ValueError("Snapshot.point_snr_lin has the wrong shape")
+        if self.n_asset.shape != (nc,):
+            raise ValueError("Snapshot.n_asset has the wrong shape")
+
+    @property
+    def n_links(self) -> int:
+        return int(self.link_row.size)
+
+    @property
+    def link_sat(self) -> np.ndarray:
+        """[link] satellite id of each link."""
+        return self.sat_interf[self.link_row]
+
+    @property
+    def delay_s(self) -> np.ndarray:
+        """[interf, cell] one-way propagation delay satellite -> cell centre."""
+        return geometry.delay_s(self.slant_m.astype(float))
+
+    def rx_snr_lin(self) -> sp.csr_matrix:
+        """[link, cell] received power over noise at each victim cell centre if the link's beam is lit."""
+        g = self.gain_lin.tocoo()
+        rows, cols = g.row, g.col
+        val = g.data * self.link_power_w[rows] * self.path_gain_lin[self.link_row[rows], cols] / self.scene.noise_w
+        return sp.csr_matrix((val.astype(FLOAT), (rows, cols)), shape=g.shape)
+
+
+def n_asset_coverage(ssb_snr_lin: np.ndarray, threshold_db: float) -> np.ndarray:
+    """N-asset coverage per cell: number of satellites whose SSB SNR at the cell exceeds the threshold.
+    ssb_snr_lin [sat, cell] -> [cell] int."""
+    return np.sum(ssb_snr_lin > db_to_lin(threshold_db), axis=0).astype(int)
+
+
+def ssb_snr(scene: Scene, r_m: np.ndarray, axes: np.ndarray, u, v, w, path_gain) -> np.ndarray:
+    """SSB SNR [sat, cell]: each satellite's broadcast beam steered at the broadcast cell nearest each
+    service cell, measured at the service cell centre, without interference."""
+    if scene.bcells.size == 0:
+        return np.zeros(u.shape, dtype=FLOAT)
+    ub, vb, _ = direction_cosines(r_m, axes, scene.bcell_pos_m)
+    u0, v0 = ub[:, scene.cell_bcell], vb[:, scene.cell_bcell]
+    arr = scene.broadcast_array
+    g = arr.gain_lin(u, v, w, u0, v0)
+    if scene.cfg.radio.eirp_reference == "beam_peak":
+        p = scene.broadcast_beam_power_w * db_to_lin(arr.peak_gain_dbi) / arr.gain_lin(u0, v0, _w(u0, v0), u0, v0)
+    else:
+        p = scene.broadcast_beam_power_w
+    return (p * g * path_gain / scene.noise_w).astype(FLOAT)
+
+
+def _w(u, v):
+    return np.sqrt(np.clip(1.0 - u * u - v * v, 0.0, 1.0))
+
+
+def sets_for(scene: Scene, r_ecef_m: np.ndarray) -> geometry.SatelliteSets:
+    """Target and interfering satellites for positions r_ecef_m [sat, 3]."""
+    return geometry.satellite_sets(r_ecef_m, scene.cell_pos_m, scene.cell_up, scene.box, scene.mask_rad,
+                                   scene.cfg.cells.ring_neighbours)
+
+
+def coverage_only(scene: Scene, ephem, index: int):
+    """Satellite sets and N-asset coverage of one snapshot, without the link gains (for `lmcsn geometry`).
+    Returns (SatelliteSets, n_asset [cell])."""
+    r = ephem.r_ecef_m[index]
+    sets = sets_for(scene, r)
+    rows = sets.interfering
+    axes = body_axes(r[rows], ephem.along_track_ecef[index][rows])
+    u, v, w = direction_cosines(r[rows], axes, scene.cell_pos_m)
+    pg = _path_gain_visible(scene, sets, index)
+    snr = ssb_snr(scene, r[rows], axes, u, v, w, pg)
+    return sets, n_asset_coverage(snr, scene.cfg.cells.n_asset_threshold_db)
+
+
+def _path_gain_visible(scene: Scene, sets: geometry.SatelliteSets, index: int) -> np.ndarray:
+    el, d = sets.elevation_rad, sets.slant_m
+    vis = el >= scene.mask_rad
+    r = scene.cfg.radio
+    sf = channel.shadow_fading_db(el, r.environment, scene.carrier_hz,
+                                  seeds.rng_for(scene.cfg.study.seed, index, seeds.SHADOW_FADING), r.shadow_fading)
+    return np.where(vis, path_gain_lin(scene, el, d, sf), 0.0)
+
+
+def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
+    """Build snapshot ``index`` of an ephemeris (positions at ephem.times_s[index])."""
+    cfg = scene.cfg
+    r_all = ephem.r_ecef_m[index]
+    sets = sets_for(scene, r_all)
+    rows = sets.interfering
+    r_m = r_all[rows]
+    axes = body_axes(r_m, ephem.along_track_ecef[index][rows])
+    el, d = sets.elevation_rad, sets.slant_m
+    vis = el >= scene.mask_rad
+    pg = _path_gain_visible(scene, sets, index)
+    u, v, w = direction_cosines(r_m, axes, scene.cell_pos_m)
+    elem = scene.service_array.element.gain_lin(u, v, w)  # [interf, cell]
+
+    # candidate links on target cells: the k highest-elevation visible satellites of each cell
+    k = min(cfg.cells.candidate_satellites_per_cell, rows.size)
+    order = np.argsort(-el, axis=0)[:k]  # [k, cell]
+    cell_idx = np.broadcast_to(np.arange(scene.n_cells), order.shape)
+    ok = vis[order, cell_idx]
+    t_row, t_cell = order[ok], cell_idx[ok]
+    srt = np.lexsort((t_row, t_cell))
+    t_row, t_cell = t_row[srt], t_cell[srt]
+    t_u0, t_v0 = u[t_row, t_cell], v[t_row, t_cell]
+
+    # background links on margin cells: each margin cell's highest-elevation satellite, kept when that
+    # satellite is an interfering satellite (others cannot reach the target area above the mask)
+    if scene.margin_cells.size:
+        m_el, _ = geometry.look_angles(r_all, scene.margin_pos_m, scene.margin_up)
+        best = np.argmax(m_el, axis=0)
+        best_ok = m_el[best, np.arange(best.size)] >= scene.mask_rad
+        row_of = -np.ones(r_all.shape[0], dtype=int)
+        row_of[rows] = np.arange(rows.size)
+        m_row = row_of[best]
+        keep = best_ok & (m_row >= 0)
+        m_cell = np.flatnonzero(keep)
+        m_row = m_row[keep]
+        mu, mv, mw = direction_cosines(r_m, axes, scene.margin_pos_m[m_cell])
+        pick = (m_row, np.arange(m_cell.size))
+        m_u0, m_v0, m_w0 = mu[pick], mv[pick], mw[pick]
+        m_el_link = m_el[best[keep], m_cell]
+        m_d = np.linalg.norm(r_all[best[keep]] - scene.margin_pos_m[m_cell], axis=-1)
+    else:
+        m_row = m_cell = np.zeros(0, dtype=int)
+        m_u0 = m_v0 = m_w0 = m_el_link = m_d = np.zeros(0)
+
+    link_row = np.concatenate([t_row, m_row]).astype(np.int32)
+    link_cell = np.concatenate([t_cell, scene.n_cells + m_cell]).astype(np.int32)
+    link_u0 = np.concatenate([t_u0, m_u0])
+    link_v0 = np.concatenate([t_v0, m_v0])
+    n_t = t_row.size
+    arr = scene.service_array
+    peak_aim = np.concatenate([elem[t_row, t_cell], arr.element.gain_lin(m_u0, m_v0, m_w0)]) * arr.n_elements
+    if cfg.radio.eirp_reference == "beam_peak":
+        power = scene.service_beam_power_w * db_to_lin(arr.peak_gain_dbi) / peak_aim
+    else:
+        power = np.full(link_row.size, scene.service_beam_power_w)
+    pg_aim = np.concatenate([pg[t_row, t_cell], path_gain_lin(scene, m_el_link, m_d, 0.0)])
+    link_snr = power * peak_aim * pg_aim / scene.noise_w
+
+    gain = _gain_csr(scene, link_row, link_u0, link_v0, u, v, elem, vis)
+
+    # SNR at the sample points of each target-cell link's own cell
+    pts = scene.point_pos_m[t_cell]  # [link, point, 3]
+    rs = r_m[t_row]
+    dvec = pts - rs[:, None, :]
+    dist = np.linalg.norm(dvec, axis=-1)
+    dhat = dvec / dist[..., None]
+    ax = axes[t_row]
+    pu, pv, pw = (np.einsum("lpk,lk->lp", dhat, ax[:, i, :]) for i in range(3))
+    g_pt = arr.gain_lin(pu, pv, pw, t_u0[:, None], t_v0[:, None])
+    sin_el = -np.einsum("lpk,lpk->lp", dhat, scene.point_up[t_cell])
+    el_pt = np.arcsin(np.clip(sin_el, -1, 1))
+    r = cfg.radio
+    sf_pt = channel.shadow_fading_db(el_pt, r.environment, scene.carrier_hz,
+                                     seeds.rng_for(cfg.study.seed, index, seeds.SHADOW_FADING_POINTS), r.shadow_fading)
+    point_snr = power[:n_t, None] * g_pt * path_gain_lin(scene, el_pt, dist, sf_pt) / scene.noise_w
+
+    ssb = ssb_snr(scene, r_m, axes, u, v, w, pg)
+    return Snapshot(
+        index=index, time_s=float(ephem.times_s[index]), scene=scene,
+        sat_target=sets.target, sat_interf=rows, ring_missing=sets.ring_missing,
+        elevation_rad=el.astype(FLOAT), slant_m=d.astype(FLOAT), visible=vis, path_gain_lin=pg.astype(FLOAT),
+        link_row=link_row, link_cell=link_cell, link_u0=link_u0.astype(FLOAT), link_v0=link_v0.astype(FLOAT),
+        link_power_w=power, link_snr_lin=link_snr, gain_lin=gain, point_snr_lin=point_snr.astype(FLOAT),
+        ssb_snr_lin=ssb, n_asset=n_asset_coverage(ssb, cfg.cells.n_asset_threshold_db), n_target_links=n_t,
+    )
+
+
+def _gain_csr(scene: Scene, link_row, link_u0, link_v0, u, v, elem, vis) -> sp.csr_matrix:
+    """Transmit gain [link, cell] of every link toward the target cells its satellite sees, built
+    satellite by satellite (links of one satellite share the visible-cell set), float32."""
+    arr = scene.service_array
+    k = np.float32(2.0 * np.pi * arr.spacing_wl)
+    order = np.argsort(link_row, kind="stable")
+    counts = np.bincount(link_row, minlength=u.shape[0])
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    data_parts, idx_parts, nnz = [], [], np.zeros(link_row.size, dtype=np.int64)
+    u32, v32 = u.astype(FLOAT), v.astype(FLOAT)
+    for s in range(u.shape[0]):
+        links = order[starts[s]:starts[s + 1]]
+        if links.size == 0:
+            continue
+        cols = np.flatnonzero(vis[s])
+        du = k * (u32[s, cols][None, :] - link_u0[links, None].astype(FLOAT))
+        dv = k * (v32[s, cols][None, :] - link_v0[links, None].astype(FLOAT))
+        g = dirichlet_power(du, arr.nx) * dirichlet_power(dv, arr.ny)
+        g *= (elem[s, cols] * arr.n_elements).astype(FLOAT)[None, :]
+        data_parts.append(g.astype(FLOAT).ravel())
+        idx_parts.append(np.tile(cols.astype(np.int32), links.size))
+        nnz[starts[s]:starts[s + 1]] = cols.size
+    indptr = np.concatenate([[0], np.cumsum(nnz)])
+    data = np.concatenate(data_parts) if data_parts else np.zeros(0, dtype=FLOAT)
+    indices = np.concatenate(idx_parts) if idx_parts else np.zeros(0, dtype=np.int32)
+    by_sat = sp.csr_matrix((data, indices, indptr), shape=(link_row.size, u.shape[1]))
+    inv = np.empty_like(order)
+    inv[order] = np.arange(order.size)
+    return by_sat[inv]
