@@ -133,7 +133,11 @@ def direction_cosines(r_sat_m: np.ndarray, axes: np.ndarray, pts_m: np.ndarray):
 
     r_sat_m [sat, 3], axes [sat, 3, 3], pts_m [point, 3] -> three arrays [sat, point].
     """
-    d = pts_m[None, :, :] - r_sat_m[:, None, :]
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    uvw = np.einsum("spk,sak->asp", d, axes)
-    return uvw[0], uvw[1], uvw[2]
+    s2 = np.einsum("sk,sk->s", r_sat_m, r_sat_m)
+    p2 = np.einsum("pk,pk->p", pts_m, pts_m)
+    rng = np.sqrt(np.maximum(s2[:, None] + p2[None, :] - 2.0 * (r_sat_m @ pts_m.T), 0.0))
+    out = []
+    for i in range(3):
+        a = axes[:, i, :]  # [sat, 3]
+        out.append((a @ pts_m.T - np.einsum("sk,sk->s", a, r_sat_m)[:, None]) / rng)
+    return out[0], out[1], out[2]

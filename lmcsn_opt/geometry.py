@@ -70,16 +70,21 @@ def look_angles(sat_r_m: np.ndarray, pts_m: np.ndarray, up: np.ndarray, azimuth:
     """Elevation (rad), slant range (m) and optionally azimuth (rad, from north through east)
     from ground points to satellites.
 
-    sat_r_m [sat, 3], pts_m [point, 3], up [point, 3] -> arrays [sat, point].
+    sat_r_m [sat, 3], pts_m [point, 3], up [point, 3] -> arrays [sat, point]. Computed with matrix
+    products (|s - p|^2 = |s|^2 + |p|^2 - 2 s.p), exact to well below a metre at LEO distances.
     """
-    d = sat_r_m[:, None, :] - pts_m[None, :, :]
-    rng = np.linalg.norm(d, axis=-1)
-    sin_el = np.einsum("spk,pk->sp", d, up) / rng
+    s2 = np.einsum("sk,sk->s", sat_r_m, sat_r_m)
+    p2 = np.einsum("pk,pk->p", pts_m, pts_m)
+    rng = np.sqrt(np.maximum(s2[:, None] + p2[None, :] - 2.0 * (sat_r_m @ pts_m.T), 0.0))
+    p_up = np.einsum("pk,pk->p", pts_m, up)
+    sin_el = (sat_r_m @ up.T - p_up[None, :]) / rng
     el = np.arcsin(np.clip(sin_el, -1.0, 1.0))
     if not azimuth:
         return el, rng
     east, north = local_frame(up)
-    az = np.arctan2(np.einsum("spk,pk->sp", d, east), np.einsum("spk,pk->sp", d, north)) % (2 * np.pi)
+    pe = np.einsum("pk,pk->p", pts_m, east)
+    pn = np.einsum("pk,pk->p", pts_m, north)
+    az = np.arctan2(sat_r_m @ east.T - pe[None, :], sat_r_m @ north.T - pn[None, :]) % (2 * np.pi)
     return el, rng, az
 
 

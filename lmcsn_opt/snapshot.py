@@ -268,26 +268,33 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
     cell_idx = np.broadcast_to(np.arange(scene.n_cells), order.shape)
     ok = vis[order, cell_idx]
     t_row, t_cell = order[ok], cell_idx[ok]
-    srt = np.lexsort((t_row, t_cell))
+    srt = np.lexsort((t_cell, t_row))
     t_row, t_cell = t_row[srt], t_cell[srt]
     t_u0, t_v0 = u[t_row, t_cell], v[t_row, t_cell]
 
     # background links on margin cells: each margin cell's highest-elevation satellite, kept when that
     # satellite is an interfering satellite (others cannot reach the target area above the mask)
     if scene.margin_cells.size:
-        m_el, _ = geometry.look_angles(r_all, scene.margin_pos_m, scene.margin_up)
-        best = np.argmax(m_el, axis=0)
-        best_ok = m_el[best, np.arange(best.size)] >= scene.mask_rad
+        # highest elevation = smallest Earth-central angle for satellites at one altitude; the exact
+        # elevation is then computed for the chosen pairs only
+        rhat = r_all / np.linalg.norm(r_all, axis=-1, keepdims=True)
+        best = np.argmax(rhat @ scene.margin_pos_m.T, axis=0)
+        dvec = r_all[best] - scene.margin_pos_m
+        best_el = np.arcsin(np.clip(np.einsum("mk,mk->m", dvec, scene.margin_up)
+                                    / np.linalg.norm(dvec, axis=-1), -1, 1))
+        best_ok = best_el >= scene.mask_rad
         row_of = -np.ones(r_all.shape[0], dtype=int)
         row_of[rows] = np.arange(rows.size)
         m_row = row_of[best]
         keep = best_ok & (m_row >= 0)
         m_cell = np.flatnonzero(keep)
         m_row = m_row[keep]
+        srt_m = np.lexsort((m_cell, m_row))
+        m_cell, m_row = m_cell[srt_m], m_row[srt_m]
         mu, mv, mw = direction_cosines(r_m, axes, scene.margin_pos_m[m_cell])
         pick = (m_row, np.arange(m_cell.size))
         m_u0, m_v0, m_w0 = mu[pick], mv[pick], mw[pick]
-        m_el_link = m_el[best[keep], m_cell]
+        m_el_link = best_el[keep]
         m_d = np.linalg.norm(r_all[best[keep]] - scene.margin_pos_m[m_cell], axis=-1)
     else:
         m_row = m_cell = np.zeros(0, dtype=int)
@@ -307,7 +314,8 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
     pg_aim = np.concatenate([pg[t_row, t_cell], path_gain_lin(scene, m_el_link, m_d, 0.0)])
     link_snr = power * peak_aim * pg_aim / scene.noise_w
 
-    gain = _gain_csr(scene, link_row, link_u0, link_v0, u, v, elem, vis)
+    gain = sp.vstack([_gain_csr(scene, t_row, t_u0, t_v0, u, v, elem, vis),
+                      _gain_csr(scene, m_row, m_u0, m_v0, u, v, elem, vis)], format="csr")
 
     # SNR at the sample points of each target-cell link's own cell
     pts = scene.point_pos_m[t_cell]  # [link, point, 3]
@@ -337,31 +345,29 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
 
 
 def _gain_csr(scene: Scene, link_row, link_u0, link_v0, u, v, elem, vis) -> sp.csr_matrix:
-    """Transmit gain [link, cell] of every link toward the target cells its satellite sees, built
-    satellite by satellite (links of one satellite share the visible-cell set), float32."""
+    """Transmit gain [link, cell] of links (sorted by satellite row) toward the target cells their
+    satellite sees, built satellite by satellite (links of one satellite share the visible-cell
+    set), float32."""
     arr = scene.service_array
     k = np.float32(2.0 * np.pi * arr.spacing_wl)
-    order = np.argsort(link_row, kind="stable")
+    if link_row.size and np.any(np.diff(link_row) < 0):
+        raise ValueError("links must be sorted by satellite row")
     counts = np.bincount(link_row, minlength=u.shape[0])
     starts = np.concatenate([[0], np.cumsum(counts)])
-    data_parts, idx_parts, nnz = [], [], np.zeros(link_row.size, dtype=np.int64)
+    data_parts, idx_parts = [], []
+    nnz = np.zeros(link_row.size, dtype=np.int64)
     u32, v32 = u.astype(FLOAT), v.astype(FLOAT)
-    for s in range(u.shape[0]):
-        links = order[starts[s]:starts[s + 1]]
-        if links.size == 0:
-            continue
+    for s in np.flatnonzero(counts):
+        sl = slice(starts[s], starts[s + 1])
         cols = np.flatnonzero(vis[s])
-        du = k * (u32[s, cols][None, :] - link_u0[links, None].astype(FLOAT))
-        dv = k * (v32[s, cols][None, :] - link_v0[links, None].astype(FLOAT))
+        du = k * (u32[s, cols][None, :] - link_u0[sl, None].astype(FLOAT))
+        dv = k * (v32[s, cols][None, :] - link_v0[sl, None].astype(FLOAT))
         g = dirichlet_power(du, arr.nx) * dirichlet_power(dv, arr.ny)
         g *= (elem[s, cols] * arr.n_elements).astype(FLOAT)[None, :]
-        data_parts.append(g.astype(FLOAT).ravel())
-        idx_parts.append(np.tile(cols.astype(np.int32), links.size))
-        nnz[starts[s]:starts[s + 1]] = cols.size
+        data_parts.append(g.astype(FLOAT, copy=False).ravel())
+        idx_parts.append(np.tile(cols.astype(np.int32), counts[s]))
+        nnz[sl] = cols.size
     indptr = np.concatenate([[0], np.cumsum(nnz)])
     data = np.concatenate(data_parts) if data_parts else np.zeros(0, dtype=FLOAT)
     indices = np.concatenate(idx_parts) if idx_parts else np.zeros(0, dtype=np.int32)
-    by_sat = sp.csr_matrix((data, indices, indptr), shape=(link_row.size, u.shape[1]))
-    inv = np.empty_like(order)
-    inv[order] = np.arange(order.size)
-    return by_sat[inv]
+    return sp.csr_matrix((data, indices, indptr), shape=(link_row.size, u.shape[1]))

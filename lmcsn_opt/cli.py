@@ -1,0 +1,113 @@
+"""`lmcsn` command line. Output formats are a contract: see README.md and docs/CONFIG.md.
+
+Every bad input ends with one line "lmcsn: error: KEY = VALUE: ALLOWED" and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from .config import ConfigError, load_study
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump
+        self.exit(2, f"lmcsn: error: {message}\n")
+
+
+def _percentiles(x) -> dict[str, float]:
+    p5, p50, p95 = np.percentile(np.asarray(x, dtype=float), [5, 50, 95])
+    return {"p5": float(p5), "p50": float(p50), "p95": float(p95)}
+
+
+def _n_snapshots(arg, cfg) -> int:
+    n = cfg.time.n_snapshots if arg is None else arg
+    if not 1 <= n <= cfg.time.n_snapshots:
+        raise ConfigError("--snapshots", n, f"an integer from 1 to time.n_snapshots ({cfg.time.n_snapshots})")
+    return n
+
+
+def cmd_geometry(args) -> int:
+    from . import orbits, snapshot
+
+    cfg = load_study(args.study).scenario(args.scenario)
+    n = _n_snapshots(args.snapshots, cfg)
+    scene = snapshot.build_scene(cfg)
+    eph = orbits.ephemeris_from_config(cfg, n)
+    rows = []
+    for i in range(n):
+        sets, n_asset = snapshot.coverage_only(scene, eph, i)
+        if not sets.ring_complete:
+            print(f"lmcsn: warning: snapshot {i}: {sets.ring_missing.size} ring neighbours of the target satellites"
+                  f" are not interfering satellites (ids {sets.ring_missing.tolist()[:10]})", file=sys.stderr)
+        rows.append({"time_s": float(eph.times_s[i]), "target_satellites": int(sets.target.size),
+                     "interfering_satellites": int(sets.interfering.size), "n_asset_coverage": _percentiles(n_asset)})
+    cells = {"service": int(scene.n_cells), "broadcast": int(scene.bcells.size)}
+    if args.json:
+        json.dump({"cells": cells, "snapshots": rows}, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    print(f"scenario {cfg.scenario}: {cells['service']} service cells (H3 res {cfg.service_beams.h3_resolution}),"
+          f" {cells['broadcast']} broadcast cells (H3 res {cfg.broadcast_beams.h3_resolution}),"
+          f" propagator {cfg.constellation.propagator}")
+    print(f"{'time_s':>8} {'target_satellites':>17} {'interfering_satellites':>22} "
+          f"{'n_asset_p5':>10} {'n_asset_p50':>11} {'n_asset_p95':>11}")
+    for r in rows:
+        c = r["n_asset_coverage"]
+        print(f"{r['time_s']:8.1f} {r['target_satellites']:17d} {r['interfering_satellites']:22d} "
+              f"{c['p5']:10.1f} {c['p50']:11.1f} {c['p95']:11.1f}")
+    return 0
+
+
+def cmd_link_budget(args) -> int:
+    from .link_budget import FIELDS, link_budget
+
+    cfg = load_study(args.study).scenario(args.scenario)
+    if not 0.0 < args.elevation_deg <= 90.0:
+        raise ConfigError("--elevation-deg", args.elevation_deg, "a number > 0 and <= 90")
+    lb = link_budget(cfg, args.elevation_deg, args.beam)
+    if args.json:
+        json.dump(lb, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    print(f"link budget: {args.beam} beam, elevation {args.elevation_deg:g} deg, altitude "
+          f"{cfg.constellation.altitude_km:g} km, {cfg.radio.carrier_ghz:g} GHz")
+    for k in FIELDS:
+        print(f"{k:28s} {lb[k]:14.2f}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="lmcsn", description="LEO mega-constellation network toolkit")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    g = sub.add_parser("geometry", help="target/interfering satellites and N-asset coverage per snapshot")
+    g.add_argument("study")
+    g.add_argument("--scenario", default=None)
+    g.add_argument("--snapshots", type=int, default=None)
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(func=cmd_geometry)
+    lb = sub.add_parser("link-budget", help="TR 38.821-style link budget at one elevation")
+    lb.add_argument("study")
+    lb.add_argument("--scenario", default=None)
+    lb.add_argument("--elevation-deg", type=float, default=90.0)
+    lb.add_argument("--beam", choices=("service", "broadcast"), default="service")
+    lb.add_argument("--json", action="store_true")
+    lb.set_defaults(func=cmd_link_budget)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"lmcsn: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
