@@ -32,19 +32,19 @@ def geodetic_to_ecef(lat_deg, lon_deg, h_m=0.0) -> tuple[np.ndarray, np.ndarray]
 
 def ecef_to_geodetic_deg(r_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ECEF [..., 3] to WGS 84 geodetic latitude (deg), longitude (deg), height (m); Bowring's method
-    with two refinements (error << 1 m for LEO)."""
+    refined by four fixed-point rounds (error < 1 mm up to 80 deg latitude and 2000 km height)."""
     x, y, z = r_m[..., 0], r_m[..., 1], r_m[..., 2]
     a = EARTH_EQUATORIAL_RADIUS_M
     e2 = EARTH_ECCENTRICITY_SQ
     p = np.hypot(x, y)
     lon = np.arctan2(y, x)
     lat = np.arctan2(z, p * (1 - e2))
-    for _ in range(3):
+    for _ in range(4):
         N = a / np.sqrt(1 - e2 * np.sin(lat) ** 2)
-        h = p / np.cos(lat) - N
+        h = p * np.cos(lat) + (z + e2 * N * np.sin(lat)) * np.sin(lat) - N
         lat = np.arctan2(z, p * (1 - e2 * N / (N + h)))
     N = a / np.sqrt(1 - e2 * np.sin(lat) ** 2)
-    h = p / np.cos(lat) - N
+    h = p * np.cos(lat) + (z + e2 * N * np.sin(lat)) * np.sin(lat) - N
     return np.rad2deg(lat), np.rad2deg(lon), h
 
 
