@@ -22,7 +22,7 @@ import scipy.sparse as sp
 
 from . import cells as cellmod
 from . import channel, geometry, seeds
-from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines, dirichlet_power
+from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines
 from .constants import db_to_lin
 
 FLOAT = np.float32  # gains, SNRs and angles are stored in float32 (7 significant digits suffice)
@@ -349,7 +349,7 @@ def _gain_csr(scene: Scene, link_row, link_u0, link_v0, u, v, elem, vis) -> sp.c
     satellite sees, built satellite by satellite (links of one satellite share the visible-cell
     set), float32."""
     arr = scene.service_array
-    k = np.float32(2.0 * np.pi * arr.spacing_wl)
+    half_k = np.float32(np.pi * arr.spacing_wl)
     if link_row.size and np.any(np.diff(link_row) < 0):
         raise ValueError("links must be sorted by satellite row")
     counts = np.bincount(link_row, minlength=u.shape[0])
@@ -360,14 +360,29 @@ def _gain_csr(scene: Scene, link_row, link_u0, link_v0, u, v, elem, vis) -> sp.c
     for s in np.flatnonzero(counts):
         sl = slice(starts[s], starts[s + 1])
         cols = np.flatnonzero(vis[s])
-        du = k * (u32[s, cols][None, :] - link_u0[sl, None].astype(FLOAT))
-        dv = k * (v32[s, cols][None, :] - link_v0[sl, None].astype(FLOAT))
-        g = dirichlet_power(du, arr.nx) * dirichlet_power(dv, arr.ny)
+        g = _dirichlet_power_f32(u32[s, cols], link_u0[sl].astype(FLOAT), half_k, arr.nx)
+        g *= _dirichlet_power_f32(v32[s, cols], link_v0[sl].astype(FLOAT), half_k, arr.ny)
         g *= (elem[s, cols] * arr.n_elements).astype(FLOAT)[None, :]
-        data_parts.append(g.astype(FLOAT, copy=False).ravel())
+        data_parts.append(g.ravel())
         idx_parts.append(np.tile(cols.astype(np.int32), counts[s]))
         nnz[sl] = cols.size
     indptr = np.concatenate([[0], np.cumsum(nnz)])
     data = np.concatenate(data_parts) if data_parts else np.zeros(0, dtype=FLOAT)
     indices = np.concatenate(idx_parts) if idx_parts else np.zeros(0, dtype=np.int32)
     return sp.csr_matrix((data, indices, indptr), shape=(link_row.size, u.shape[1]))
+
+
+def _dirichlet_power_f32(x: np.ndarray, x0: np.ndarray, half_k: np.float32, n: int) -> np.ndarray:
+    """[len(x0), len(x)] float32 Dirichlet power [sin(n a) / (n sin a)]^2 with a = half_k (x - x0),
+    computed in place (same values as antenna.dirichlet_power, fewer temporaries)."""
+    a = np.subtract(x[None, :], x0[:, None], dtype=FLOAT)
+    a *= half_k
+    den = np.sin(a)
+    a *= np.float32(n)
+    num = np.sin(a, out=a)
+    den *= np.float32(n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        np.divide(num, den, out=num)
+    num[np.abs(den) < np.float32(1e-6 * n)] = 1.0
+    np.multiply(num, num, out=num)
+    return num

@@ -159,3 +159,21 @@ def test_paper_snapshot_n_asset_matches_coverage_only(paper):
     _, cov = snapshot.coverage_only(scene, eph, 2)
     assert np.array_equal(cov, s.n_asset)
     assert s.n_asset.min() >= 1  # every target cell sees at least one satellite above -6 dB
+
+
+def test_gain_entries_equal_the_array_model(paper):
+    # the float32 CSR builder must reproduce PlanarArray.gain_lin (float64) toward every visible cell
+    from lmcsn_opt.antenna import body_axes, direction_cosines
+
+    cfg, scene, eph, s = paper
+    r = eph.r_ecef_m[2][s.sat_interf]
+    axes = body_axes(r, eph.along_track_ecef[2][s.sat_interf])
+    for l in (0, s.n_target_links // 2, s.n_target_links, s.n_links - 1):
+        row = s.link_row[l]
+        u, v, w = direction_cosines(r[row:row + 1], axes[row:row + 1], scene.cell_pos_m)
+        ref = scene.service_array.gain_lin(u[0], v[0], w[0], float(s.link_u0[l]), float(s.link_v0[l]))
+        got = s.gain_lin[l].toarray()[0]
+        vis = s.visible[row]
+        assert np.all(got[~vis] == 0)
+        # float32 angles: 1e-3 relative near the main lobe, 1e-6 of the peak in deep nulls
+        assert np.allclose(got[vis], ref[vis], rtol=2e-3, atol=1e-6 * ref.max())
