@@ -280,9 +280,14 @@ def _check_value(key: str, value: Any, meta) -> Any:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(key, value, allowed)
     elif kind == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(key, value, allowed)
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise ConfigError(key, value, allowed) from None
+        if not math.isfinite(value):
+            raise ConfigError(key, value, allowed)
     elif kind in ("str", "datetime"):
         if not isinstance(value, str):
             raise ConfigError(key, value, allowed)
@@ -296,7 +301,7 @@ def _check_value(key: str, value: Any, meta) -> Any:
             raise ConfigError(key, value, allowed)
     elif kind == "list[str]":
         if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
-            raise ConfigError(key, value, "a non-empty " + allowed)
+            raise ConfigError(key, value, "a non-empty " + allowed.removeprefix("a "))
         for v in value:
             if v not in meta["item_choices"]:
                 raise ConfigError(key, v, allowed)
@@ -377,9 +382,11 @@ def load_study(path: str | Path) -> Study:
     """Read, parse and validate a study file."""
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_bytes().decode("utf-8")
     except OSError as exc:
         raise ConfigError("STUDY", str(path), f"a readable study TOML file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError("STUDY", str(path), f"a UTF-8 study TOML file ({exc.reason} at byte {exc.start})") from None
     return parse_study(text, str(p))
 
 

@@ -22,6 +22,7 @@ import scipy.sparse as sp
 
 from . import cells as cellmod
 from . import channel, geometry, seeds
+from .config import ConfigError
 from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines
 from .constants import db_to_lin
 
@@ -84,7 +85,7 @@ def build_scene(cfg) -> Scene:
     res_s, res_b = cfg.service_beams.h3_resolution, cfg.broadcast_beams.h3_resolution
     cells = cellmod.tile_box(*box, res_s)
     if cells.size == 0:
-        raise ValueError(f"the target area {box} holds no H3 cell centre at resolution {res_s}")
+        raise ConfigError("area", box, f"a box holding at least one H3 cell centre at resolution {res_s}")
     lat, lon = cellmod.centres_deg(cells)
     pos, up = geometry.geodetic_to_ecef(lat, lon)
     pts = cellmod.children(cells, cfg.cells.sample_resolution_offset)

@@ -121,16 +121,12 @@ def test_missing_subcommand():
     assert_one_line_error(run(), "command")
 
 
-@pytest.mark.xfail(strict=True, reason="package bug: a study file that is not UTF-8 raises UnicodeDecodeError "
-                                       "(traceback, exit 1) from load_study (see report)")
 def test_non_utf8_study_file(tmp_path):
     p = tmp_path / "latin1.toml"
     p.write_bytes(b'[study]\nname = "caf\xe9"\n')
     assert_one_line_error(run("link-budget", str(p)), "STUDY", str(p))
 
 
-@pytest.mark.xfail(strict=True, reason="package bug: a target area holding no H3 cell centre raises ValueError "
-                                       "in snapshot.build_scene (traceback, exit 1) (see report)")
 def test_area_without_cells(tmp_path):
     p = study_copy(tmp_path, ("lat_max_deg = 45.0", "lat_max_deg = 25.01"),
                    ("lon_max_deg = 110.0", "lon_max_deg = 90.01"))

@@ -230,9 +230,6 @@ def test_unknown_scenario_name():
     _check(info.value, "--scenario", "'ue100'", ("one of default",))
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError,
-                   reason="package bug: a huge TOML integer for a float key raises OverflowError from "
-                          "math.isfinite instead of ConfigError (see report)")
 def test_huge_integer_for_float_key_is_config_error():
     exc = _raises("[constellation]\naltitude_km = 1" + "0" * 400 + "\n")
     assert exc.key == "constellation.altitude_km"
