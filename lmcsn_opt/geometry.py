@@ -120,6 +120,7 @@ class SatelliteSets:
     ring_missing: np.ndarray  # [k] ring neighbours of target satellites that are not interfering satellites
     elevation_rad: np.ndarray  # [interfering, cell] elevation toward each target cell centre
     slant_m: np.ndarray  # [interfering, cell] slant range toward each target cell centre
+    azimuth_rad: np.ndarray  # [interfering, cell] azimuth of the satellite seen from each cell (from north, east)
 
     @property
     def ring_complete(self) -> bool:
@@ -142,7 +143,7 @@ def satellite_sets(r_ecef_m: np.ndarray, cell_pos_m: np.ndarray, cell_up: np.nda
     alt = np.linalg.norm(r_ecef_m, axis=-1).max() - EARTH_MEAN_RADIUS_M
     cap = area_radius + coverage_half_angle_rad(alt, mask_rad) + np.deg2rad(1.0)
     cand = np.flatnonzero(np.arccos(np.clip(rhat @ centre, -1, 1)) <= cap)
-    el, rng = look_angles(r_ecef_m[cand], cell_pos_m, cell_up)
+    el, rng, az = look_angles(r_ecef_m[cand], cell_pos_m, cell_up, azimuth=True)
     vis = el.max(axis=1) >= mask_rad
     interfering = cand[vis]
     lat, lon, _ = ecef_to_geodetic_deg(r_ecef_m[cand])
@@ -156,4 +157,4 @@ def satellite_sets(r_ecef_m: np.ndarray, cell_pos_m: np.ndarray, cell_up: np.nda
     else:
         missing = np.zeros(0, dtype=int)
     return SatelliteSets(target=target, interfering=interfering, ring_missing=missing,
-                         elevation_rad=el[vis], slant_m=rng[vis])
+                         elevation_rad=el[vis], slant_m=rng[vis], azimuth_rad=az[vis])

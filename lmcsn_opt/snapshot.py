@@ -143,6 +143,7 @@ class Snapshot:
     ring_missing: np.ndarray  # [k] ring neighbours of target satellites missing from sat_interf
     elevation_rad: np.ndarray  # [interf, cell] float32
     slant_m: np.ndarray  # [interf, cell] float32
+    azimuth_rad: np.ndarray  # [interf, cell] float32, azimuth of the satellite from each cell centre
     visible: np.ndarray  # [interf, cell] bool, elevation >= mask
     path_gain_lin: np.ndarray  # [interf, cell] float32, 0 where not visible (shadow fading included)
     link_row: np.ndarray  # [link] row into sat_interf
@@ -160,7 +161,7 @@ class Snapshot:
     def __post_init__(self):
         ni, nc = self.sat_interf.size, self.scene.n_cells
         nl = self.link_row.size
-        for name in ("elevation_rad", "slant_m", "visible", "path_gain_lin", "ssb_snr_lin"):
+        for name in ("elevation_rad", "slant_m", "azimuth_rad", "visible", "path_gain_lin", "ssb_snr_lin"):
             if getattr(self, name).shape != (ni, nc):
                 raise ValueError(f"Snapshot.{name} has shape {getattr(self, name).shape}, expected {(ni, nc)}")
         for name in ("link_cell", "link_u0", "link_v0", "link_power_w", "link_snr_lin"):
@@ -338,7 +339,8 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
     return Snapshot(
         index=index, time_s=float(ephem.times_s[index]), scene=scene,
         sat_target=sets.target, sat_interf=rows, ring_missing=sets.ring_missing,
-        elevation_rad=el.astype(FLOAT), slant_m=d.astype(FLOAT), visible=vis, path_gain_lin=pg.astype(FLOAT),
+        elevation_rad=el.astype(FLOAT), slant_m=d.astype(FLOAT), azimuth_rad=sets.azimuth_rad.astype(FLOAT),
+        visible=vis, path_gain_lin=pg.astype(FLOAT),
         link_row=link_row, link_cell=link_cell, link_u0=link_u0.astype(FLOAT), link_v0=link_v0.astype(FLOAT),
         link_power_w=power, link_snr_lin=link_snr, gain_lin=gain, point_snr_lin=point_snr.astype(FLOAT),
         ssb_snr_lin=ssb, n_asset=n_asset_coverage(ssb, cfg.cells.n_asset_threshold_db), n_target_links=n_t,

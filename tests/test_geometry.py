@@ -87,3 +87,11 @@ def test_satellite_sets_on_an_equatorial_toy():
     s3 = geometry.satellite_sets(sats, pts, up, (-1.0, 1.0, -1.0, 3.0), np.deg2rad(10.0), ring_neighbours=3)
     assert s3.ring_missing.tolist() == [3]  # the 20 deg satellite is a ring neighbour but not visible
     assert s.elevation_rad.shape == (3, 2)
+
+
+def test_satellite_sets_azimuth_east_and_west():
+    # on the equatorial toy a satellite east of the cell is seen at azimuth 90 deg, west at 270 deg
+    sats, _ = geometry.geodetic_to_ecef(np.zeros(2), np.array([5.0, -5.0]), 508e3)
+    pts, up = geometry.geodetic_to_ecef(np.zeros(1), np.zeros(1))
+    s = geometry.satellite_sets(sats, pts, up, (-1.0, 1.0, -1.0, 1.0), np.deg2rad(10.0), ring_neighbours=1)
+    assert np.degrees(s.azimuth_rad[:, 0]) == pytest.approx([90.0, 270.0], abs=1e-6)
