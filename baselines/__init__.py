@@ -1,1 +1,4 @@
-"""Heuristic schemes (round robin, PF, greedy, Nearest, SSB-plan-nearest). Populated by the user-plane issue."""
+"""Heuristic user-plane schemes, registered on import (in this order): round_robin, greedy."""
+
+from . import round_robin  # noqa: F401  (first: the reference baseline)
+from . import greedy  # noqa: F401,I001

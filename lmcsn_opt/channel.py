@@ -66,10 +66,11 @@ def atmospheric_loss_db(elevation_rad, zenith_db: float, model: str = "p676_cose
     return zenith_db / np.sin(np.maximum(el, np.deg2rad(5.0)))
 
 
-def noise_dbw(g_over_t_db_per_k: float, bandwidth_hz: float, rx_gain_dbi: float = 0.0):
-    """Noise power referred to an isotropic receive antenna: k T W / G_R in dBW, from G/T.
+def noise_dbw(g_over_t_db_per_k: float, bandwidth_hz: float):
+    """Noise power referred to an isotropic receive antenna, k T W / G_R, in dBW, from G/T:
+    k + 10 log10(W) - G/T (T = G_R - G/T in dB, so G_R cancels).
 
-    Received signal powers in this toolkit are computed with 0 dBi at the UE (an omnidirectional
-    handheld, which also receives interference at 0 dBi); dividing the noise by G_R keeps
-    SNR = EIRP - PL + G/T - k - 10 log10(W) exact for any G_R (TR 38.821 section 6.1.3 link budget)."""
-    return BOLTZMANN_DBW_PER_K_HZ + 10.0 * np.log10(bandwidth_hz) - g_over_t_db_per_k - rx_gain_dbi
+    Received powers in this toolkit are computed with 0 dBi at the UE (an omnidirectional handheld,
+    which also receives interference at 0 dBi), so SNR = EIRP - PL + G/T - k - 10 log10(W) exactly,
+    as in the TR 38.821 section 6.1.3 link budgets."""
+    return BOLTZMANN_DBW_PER_K_HZ + 10.0 * np.log10(bandwidth_hz) - g_over_t_db_per_k

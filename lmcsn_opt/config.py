@@ -173,14 +173,57 @@ class AccessSection:
     attachment: str = _opt("rsrp", "UE attachment rule.", choices=("rsrp",))
 
 
-USER_PLANE_SCHEMES = ("round_robin", "greedy")
+@dataclass(frozen=True)
+class UserPlaneSection:
+    exclusion_distance_km: float = _opt(51.0, "Interference avoidance: two co-channel beams are never lit in one slot on"
+                                        " cells whose centres are closer than this (any satellites). Default: the"
+                                        " first-null radius of a 20x20 half-wavelength beam at nadir from 508 km.",
+                                        "km", lo=0.0, hi=5000.0)
+    frame_slots: int = _opt(0, "Slots of the beam-hopping frame; 0 = the round-robin frame (the fewest slots that"
+                            " light every cell once under the avoidance rule).", lo=0, hi=10000)
+    window_slots: int = _opt(200, "Slots simulated per snapshot (the frame repeated; rounded up to whole frames);"
+                             " demands are scaled to the window and results back to the snapshot.", lo=1, hi=100000)
+    pf_time_constant_slots: float = _opt(100.0, "PF averaging window t_c: R <- (1 - 1/t_c) R + r/t_c every slot.",
+                                         "slots", lo=1.0, hi=1e7)
+    rate_model: str = _opt("tr36942_shannon", "Link-to-rate mapping: attenuated and truncated Shannon (TR 36.942"
+                           " Annex A.2) or plain Shannon.", choices=("tr36942_shannon", "shannon"))
+    shannon_alpha: float = _opt(0.6, "Attenuation factor alpha of tr36942_shannon (Table A.2.1.1-1: 0.6 DL).",
+                                lo=0.0, lo_open=True, hi=1.0)
+    sinr_min_db: float = _opt(-10.0, "SINR below which the rate is zero (Table A.2.1.1-1: -10 dB).", "dB",
+                              lo=-50.0, hi=50.0)
+    max_spectral_efficiency_bps_per_hz: float = _opt(4.4, "Rate ceiling of tr36942_shannon (Table A.2.1.1-1: 4.4"
+                                                     " bps/Hz DL).", "bit/s/Hz", lo=0.0, lo_open=True, hi=100.0)
+    background: str = _opt("round_robin", "Scheme of the background beams that interfering satellites light on the"
+                           " margin cells around the target area.", choices=("round_robin", "none"))
+
+
+@dataclass(frozen=True)
+class KpiSection:
+    peak_layers: int = _opt(1, "MIMO layers in the peak-rate formula (TS 38.306 section 4.1.2).", lo=1, hi=8)
+    peak_modulation_order: int = _opt(6, "Modulation order Q_m of the peak rate (6 = 64QAM, 8 = 256QAM).",
+                                      choices=(2, 4, 6, 8))
+    subcarrier_spacing_khz: float = _opt(15.0, "Numerology of the peak-rate formula and the slot timing.", "kHz",
+                                         choices=(15.0, 30.0, 60.0, 120.0))
+    peak_overhead: float = _opt(0.14, "Overhead OH of the peak rate (TS 38.306: 0.14 for FR1 DL).", lo=0.0, hi=0.9)
+    harq_bler: float = _opt(0.1, "Residual first-transmission BLER that triggers one HARQ retransmission in the"
+                            " user-plane latency.", lo=0.0, hi=0.99)
+    gnb_processing_ms: float = _opt(1.0, "gNB (on board, regenerative payload) processing per message.", "ms", lo=0.0)
+    ue_processing_ms: float = _opt(1.0, "UE processing per message.", "ms", lo=0.0)
+    rrc_processing_ms: float = _opt(3.0, "RRC procedure processing at gNB and at UE for the control-plane latency.",
+                                    "ms", lo=0.0)
+
+
+def _user_plane_schemes() -> tuple[str, ...]:
+    from .scheme import scheme_names
+
+    return scheme_names()
 CONTROL_PLANE_SCHEMES = ("nearest", "ssb_plan_nearest")
 
 
 @dataclass(frozen=True)
 class SchemesSection:
     user_plane: tuple = _opt(["round_robin"], "User-plane (beam illumination) schemes to run.", kind="list[str]",
-                             item_choices=USER_PLANE_SCHEMES)
+                             item_choices=_user_plane_schemes)
     scheduler: str = _opt("proportional_fair", "Radio-resource scheduler inside a lit beam.",
                           choices=("proportional_fair",))
     control_plane: tuple = _opt(["nearest", "ssb_plan_nearest"], "Control-plane (access and mobility) schemes.",
@@ -199,6 +242,8 @@ SECTIONS: dict[str, type] = {
     "traffic": TrafficSection,
     "access": AccessSection,
     "schemes": SchemesSection,
+    "user_plane": UserPlaneSection,
+    "kpi": KpiSection,
 }
 
 
@@ -218,6 +263,9 @@ class Config:
     traffic: TrafficSection = field(default_factory=TrafficSection)
     access: AccessSection = field(default_factory=AccessSection)
     schemes: SchemesSection = field(default_factory=SchemesSection)
+    user_plane: UserPlaneSection = field(default_factory=UserPlaneSection)
+    kpi: KpiSection = field(default_factory=KpiSection)
+    scheme_options: dict = field(default_factory=dict)  # scheme name -> its options dataclass
 
     @property
     def raan_spread_deg(self) -> float:
@@ -254,13 +302,18 @@ def _parse_datetime(text: str) -> _dt.datetime:
     return t.astimezone(_dt.timezone.utc)
 
 
+def _items(meta) -> tuple:
+    c = meta["item_choices"]
+    return tuple(c()) if callable(c) else tuple(c)
+
+
 def _describe(meta) -> str:
     """Human text of what a key allows."""
     kind = meta["kind"]
     if meta["choices"]:
         return "one of " + ", ".join(repr(c) for c in meta["choices"])
     if kind == "list[str]":
-        return "a list of names from " + ", ".join(repr(c) for c in meta["item_choices"])
+        return "a list of names from " + ", ".join(repr(c) for c in _items(meta))
     if kind == "datetime":
         return "an ISO 8601 UTC time such as '2025-01-01T00:00:00Z'"
     noun = {"int": "an integer", "float": "a number", "str": "a string", "bool": "true or false"}.get(kind, kind)
@@ -303,7 +356,7 @@ def _check_value(key: str, value: Any, meta) -> Any:
         if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
             raise ConfigError(key, value, "a non-empty " + allowed.removeprefix("a "))
         for v in value:
-            if v not in meta["item_choices"]:
+            if v not in _items(meta):
                 raise ConfigError(key, v, allowed)
         if len(set(value)) != len(value):
             raise ConfigError(key, value, "names without repeats")
@@ -327,9 +380,23 @@ def _build_section(name: str, cls: type, base, raw: Any, prefix: str):
     updates = {}
     for k, v in raw.items():
         if k not in fields:
-            raise ConfigError(f"{key0}.{k}", v, "a known key of [" + name + "]: " + ", ".join(fields))
+            raise ConfigError(f"{key0}.{k}", v, "a known key of [" + name + "]: " + (", ".join(fields) or "(none: it takes no keys)"))
         updates[k] = _check_value(f"{key0}.{k}", v, fields[k].metadata)
     return dataclasses.replace(base, **updates)
+
+
+def _scheme_options(raw: Any, current: dict, prefix: str) -> dict:
+    from .scheme import registry
+
+    reg = registry()
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{prefix}scheme_options", raw, "a table of [scheme_options.NAME] tables")
+    for name, sub in raw.items():
+        if name not in reg:
+            raise ConfigError(f"{prefix}scheme_options.{name}", "[table]", "a scheme name: " + ", ".join(reg))
+        base = current.get(name) or reg[name].options()
+        current[name] = _build_section(name, reg[name].options, base, sub, f"{prefix}scheme_options.")
+    return current
 
 
 def _cross_checks(cfg: Config, prefix: str) -> None:
@@ -348,9 +415,12 @@ def _resolve(raw: dict, base: Config | None, scenario: str, prefix: str) -> Conf
     cfg = base if base is not None else Config(scenario=scenario)
     updates = {}
     for name, sub in raw.items():
+        if name == "scheme_options":
+            updates[name] = _scheme_options(sub, dict(cfg.scheme_options), prefix)
+            continue
         if name not in SECTIONS:
             raise ConfigError(f"{prefix}{name}", sub if not isinstance(sub, dict) else "[table]",
-                              "a known section: " + ", ".join(list(SECTIONS) + ["scenarios"]))
+                              "a known section: " + ", ".join(list(SECTIONS) + ["scheme_options", "scenarios"]))
         updates[name] = _build_section(name, SECTIONS[name], getattr(cfg, name), sub, prefix)
     cfg = dataclasses.replace(cfg, scenario=scenario, **updates)
     _cross_checks(cfg, prefix)
@@ -421,6 +491,24 @@ def config_markdown() -> str:
             m = f.metadata
             d = getattr(sec, f.name)
             out.append(f"| `{f.name}` | {m['unit'] or '-'} | {_toml_repr(d)} | {_describe(m)} | {m['doc']} |")
+        out.append("")
+    from .scheme import registry
+
+    out += ["## [scheme_options.NAME]", "",
+            "Options of the registered user-plane schemes (`[scheme_options.round_robin]`, ...); a scheme",
+            "without options accepts no keys.", ""]
+    for name, entry in registry().items():
+        out += [f"### [scheme_options.{name}]", "", entry.doc, ""]
+        flds = dataclasses.fields(entry.options)
+        if not flds:
+            out += ["(no options)", ""]
+            continue
+        out += ["| key | unit | default | allowed | meaning |", "|---|---|---|---|---|"]
+        opts = entry.options()
+        for f in flds:
+            m = f.metadata
+            out.append(f"| `{f.name}` | {m['unit'] or '-'} | {_toml_repr(getattr(opts, f.name))} | {_describe(m)} |"
+                       f" {m['doc']} |")
         out.append("")
     return "\n".join(out)
 

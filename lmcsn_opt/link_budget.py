@@ -1,6 +1,7 @@
 """Analytical link budget (TR 38.821 section 6.1.3 style) for one UE under a satellite of a study.
 
-The UE sits on a spherical Earth (R = 6371 km, as TR 38.811 eq. 6.6-3) at the given elevation; the
+The UE sits on a spherical Earth (R = 6371 km, as TR 38.811 eq. 6.6-3; the simulation's WGS 84 ground
+and orbit radii give slightly different slant ranges, about 0.1 dB at nadir) at the given elevation; the
 satellite's beam is steered at it; the UE lies in the satellite's along-track plane, so the
 direction cosines in the array frame are (sin eta, 0, cos eta) with eta the off-nadir angle.
 C/N = EIRP - FSPL - L_atm - shadow margin - L_scint_other + G/T - k - 10 log10(W).

@@ -11,7 +11,9 @@ import numpy as np
 # purpose ids (never reuse a number for another purpose)
 SHADOW_FADING = 1
 SHADOW_FADING_POINTS = 2
+TRAFFIC = 3
 HOTSPOTS = 100
+UE_DROP = 101
 SCENE = -1  # snapshot index used for scene-level (not per-snapshot) draws
 
 

@@ -15,6 +15,7 @@ SNR_lin = P_beam_w * G_tx_lin * path_gain_lin / noise_w and interference adds in
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,6 +44,8 @@ class Scene:
     cell_up: np.ndarray  # [cell, 3] local up
     point_pos_m: np.ndarray  # [cell, point, 3] UE sample points (H3 children centres)
     point_up: np.ndarray  # [cell, point, 3]
+    point_lat_deg: np.ndarray  # [cell, point]
+    point_lon_deg: np.ndarray  # [cell, point]
     margin_cells: np.ndarray  # [margin] H3 ids of service cells around the target area
     margin_pos_m: np.ndarray  # [margin, 3]
     margin_up: np.ndarray  # [margin, 3]
@@ -50,6 +53,7 @@ class Scene:
     bcell_pos_m: np.ndarray  # [bcell, 3]
     cell_bcell: np.ndarray  # [cell] index of the broadcast cell whose centre is nearest each service cell
     hotspots: np.ndarray  # [hotspot] indices into cells
+    conflicts: sp.csr_matrix  # [aim_cell, aim_cell] bool: centres closer than the exclusion distance
     service_array: PlanarArray
     broadcast_array: PlanarArray
     service_beam_power_w: float  # conducted power per service beam for eirp_reference = array_boresight
@@ -100,7 +104,9 @@ def build_scene(cfg) -> Scene:
     blat, blon = cellmod.centres_deg(bcells)
     bpos, _ = geometry.geodetic_to_ecef(blat, blon)
     if bcells.size:
-        cell_bcell = np.argmax(pos @ bpos.T, axis=1)  # nearest broadcast centre (max dot product)
+        bhat = bpos / np.linalg.norm(bpos, axis=1, keepdims=True)
+        chat = pos / np.linalg.norm(pos, axis=1, keepdims=True)
+        cell_bcell = np.argmax(chat @ bhat.T, axis=1)  # nearest broadcast centre (smallest central angle)
     else:
         cell_bcell = np.zeros(cells.size, dtype=int)
     hot = cellmod.pick_hotspots(cells, cfg.cells.n_hotspots, seeds.rng_for(cfg.study.seed, seeds.SCENE, seeds.HOTSPOTS))
@@ -111,6 +117,8 @@ def build_scene(cfg) -> Scene:
     return Scene(
         cfg=cfg, box=box, cells=cells, cell_area_m2=cellmod.areas_m2(cells), cell_lat_deg=lat, cell_lon_deg=lon,
         cell_pos_m=pos, cell_up=up, point_pos_m=ppos.reshape(-1, k, 3), point_up=pup.reshape(-1, k, 3),
+        point_lat_deg=plat.reshape(-1, k), point_lon_deg=plon.reshape(-1, k),
+        conflicts=conflict_matrix(np.concatenate([pos, mpos.reshape(-1, 3)]), cfg.user_plane.exclusion_distance_km * 1e3),
         margin_cells=margin, margin_pos_m=mpos.reshape(-1, 3), margin_up=mup.reshape(-1, 3),
         bcells=bcells, bcell_pos_m=bpos.reshape(-1, 3), cell_bcell=cell_bcell, hotspots=hot,
         service_array=sarr, broadcast_array=barr,
@@ -119,6 +127,22 @@ def build_scene(cfg) -> Scene:
         noise_w=float(db_to_lin(channel.noise_dbw(cfg.radio.ue_g_over_t_db_per_k, bw))),
         carrier_hz=cfg.radio.carrier_ghz * 1e9, bandwidth_hz=bw, mask_rad=np.deg2rad(cfg.radio.elevation_mask_deg),
     )
+
+
+def conflict_matrix(pos_m: np.ndarray, exclusion_m: float) -> sp.csr_matrix:
+    """Symmetric boolean [cell, cell] matrix of distinct cells whose centres lie closer than exclusion_m
+    (great-circle distance on the local radius, via the chord: c = 2 R sin(d / 2R))."""
+    from scipy.spatial import cKDTree
+
+    n = pos_m.shape[0]
+    if n == 0 or exclusion_m <= 0:
+        return sp.csr_matrix((n, n), dtype=bool)
+    R = float(np.mean(np.linalg.norm(pos_m, axis=1)))
+    chord = 2 * R * np.sin(min(exclusion_m / (2 * R), np.pi / 2))
+    pairs = cKDTree(pos_m).query_pairs(chord * (1 - 1e-12), output_type="ndarray")
+    i = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    return sp.csr_matrix((np.ones(i.size, dtype=bool), (i, j)), shape=(n, n))
 
 
 def path_gain_lin(scene: Scene, elevation_rad, slant_m, sf_db):
@@ -157,6 +181,8 @@ class Snapshot:
     ssb_snr_lin: np.ndarray  # [interf, cell] SSB SNR (broadcast beam on the cell's broadcast cell), 0 if not visible
     n_asset: np.ndarray  # [cell] satellites with SSB SNR above the threshold
     n_target_links: int  # links [0, n_target_links) aim at target cells, the rest at margin cells
+    rx_snr: sp.csr_matrix  # [link, cell] received power / noise at each visible target cell centre if lit
+    demand_bits: np.ndarray | None = None  # [cell] required bits in this snapshot (set by the runner)
 
     def __post_init__(self):
         ni, nc = self.sat_interf.size, self.scene.n_cells
@@ -173,6 +199,10 @@ class Snapshot:
             raise ValueError("Snapshot.point_snr_lin has the wrong shape")
         if self.n_asset.shape != (nc,):
             raise ValueError("Snapshot.n_asset has the wrong shape")
+        if self.rx_snr.shape != (nl, nc):
+            raise ValueError("Snapshot.rx_snr has the wrong shape")
+        if self.demand_bits is not None and self.demand_bits.shape != (nc,):
+            raise ValueError("Snapshot.demand_bits has the wrong shape")
 
     @property
     def n_links(self) -> int:
@@ -190,10 +220,11 @@ class Snapshot:
 
     def rx_snr_lin(self) -> sp.csr_matrix:
         """[link, cell] received power over noise at each victim cell centre if the link's beam is lit."""
-        g = self.gain_lin.tocoo()
-        rows, cols = g.row, g.col
-        val = g.data * self.link_power_w[rows] * self.path_gain_lin[self.link_row[rows], cols] / self.scene.noise_w
-        return sp.csr_matrix((val.astype(FLOAT), (rows, cols)), shape=g.shape)
+        return self.rx_snr
+
+    def with_demand(self, demand_bits: np.ndarray) -> "Snapshot":
+        """The same snapshot with the required bits per target cell attached."""
+        return dataclasses.replace(self, demand_bits=np.asarray(demand_bits, dtype=float))
 
 
 def n_asset_coverage(ssb_snr_lin: np.ndarray, threshold_db: float) -> np.ndarray:
@@ -296,8 +327,8 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
         mu, mv, mw = direction_cosines(r_m, axes, scene.margin_pos_m[m_cell])
         pick = (m_row, np.arange(m_cell.size))
         m_u0, m_v0, m_w0 = mu[pick], mv[pick], mw[pick]
-        m_el_link = best_el[keep]
-        m_d = np.linalg.norm(r_all[best[keep]] - scene.margin_pos_m[m_cell], axis=-1)
+        m_el_link = best_el[m_cell]
+        m_d = np.linalg.norm(r_all[best[m_cell]] - scene.margin_pos_m[m_cell], axis=-1)
     else:
         m_row = m_cell = np.zeros(0, dtype=int)
         m_u0 = m_v0 = m_w0 = m_el_link = m_d = np.zeros(0)
@@ -316,8 +347,11 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
     pg_aim = np.concatenate([pg[t_row, t_cell], path_gain_lin(scene, m_el_link, m_d, 0.0)])
     link_snr = power * peak_aim * pg_aim / scene.noise_w
 
-    gain = sp.vstack([_gain_csr(scene, t_row, t_u0, t_v0, u, v, elem, vis),
-                      _gain_csr(scene, m_row, m_u0, m_v0, u, v, elem, vis)], format="csr")
+    n_t_ = t_row.size
+    g_t, rx_t = _gain_csr(scene, t_row, t_u0, t_v0, u, v, elem, vis, power[:n_t_], pg)
+    g_m, rx_m = _gain_csr(scene, m_row, m_u0, m_v0, u, v, elem, vis, power[n_t_:], pg)
+    gain = sp.vstack([g_t, g_m], format="csr")
+    rx = sp.vstack([rx_t, rx_m], format="csr")
 
     # SNR at the sample points of each target-cell link's own cell
     pts = scene.point_pos_m[t_cell]  # [link, point, 3]
@@ -344,20 +378,22 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
         link_row=link_row, link_cell=link_cell, link_u0=link_u0.astype(FLOAT), link_v0=link_v0.astype(FLOAT),
         link_power_w=power, link_snr_lin=link_snr, gain_lin=gain, point_snr_lin=point_snr.astype(FLOAT),
         ssb_snr_lin=ssb, n_asset=n_asset_coverage(ssb, cfg.cells.n_asset_threshold_db), n_target_links=n_t,
+        rx_snr=rx,
     )
 
 
-def _gain_csr(scene: Scene, link_row, link_u0, link_v0, u, v, elem, vis) -> sp.csr_matrix:
+def _gain_csr(scene: Scene, link_row, link_u0, link_v0, u, v, elem, vis, power_w, pg):
     """Transmit gain [link, cell] of links (sorted by satellite row) toward the target cells their
-    satellite sees, built satellite by satellite (links of one satellite share the visible-cell
-    set), float32."""
+    satellite sees, and the received SNR [link, cell] = P * G * path gain / N, built satellite by
+    satellite (links of one satellite share the visible-cell set); two float32 CSR matrices with
+    the same sparsity."""
     arr = scene.service_array
     half_k = np.float32(np.pi * arr.spacing_wl)
     if link_row.size and np.any(np.diff(link_row) < 0):
         raise ValueError("links must be sorted by satellite row")
     counts = np.bincount(link_row, minlength=u.shape[0])
     starts = np.concatenate([[0], np.cumsum(counts)])
-    data_parts, idx_parts = [], []
+    g_parts, rx_parts, idx_parts = [], [], []
     nnz = np.zeros(link_row.size, dtype=np.int64)
     u32, v32 = u.astype(FLOAT), v.astype(FLOAT)
     for s in np.flatnonzero(counts):
@@ -366,13 +402,20 @@ def _gain_csr(scene: Scene, link_row, link_u0, link_v0, u, v, elem, vis) -> sp.c
         g = _dirichlet_power_f32(u32[s, cols], link_u0[sl].astype(FLOAT), half_k, arr.nx)
         g *= _dirichlet_power_f32(v32[s, cols], link_v0[sl].astype(FLOAT), half_k, arr.ny)
         g *= (elem[s, cols] * arr.n_elements).astype(FLOAT)[None, :]
-        data_parts.append(g.ravel())
+        rx = g * (pg[s, cols] / scene.noise_w).astype(FLOAT)[None, :]
+        rx *= power_w[sl].astype(FLOAT)[:, None]
+        g_parts.append(g.ravel())
+        rx_parts.append(rx.ravel())
         idx_parts.append(np.tile(cols.astype(np.int32), counts[s]))
         nnz[sl] = cols.size
     indptr = np.concatenate([[0], np.cumsum(nnz)])
-    data = np.concatenate(data_parts) if data_parts else np.zeros(0, dtype=FLOAT)
-    indices = np.concatenate(idx_parts) if idx_parts else np.zeros(0, dtype=np.int32)
-    return sp.csr_matrix((data, indices, indptr), shape=(link_row.size, u.shape[1]))
+    shape = (link_row.size, u.shape[1])
+    if not g_parts:
+        z = sp.csr_matrix(shape, dtype=FLOAT)
+        return z, z.copy()
+    indices = np.concatenate(idx_parts)
+    return (sp.csr_matrix((np.concatenate(g_parts), indices, indptr), shape=shape),
+            sp.csr_matrix((np.concatenate(rx_parts), indices, indptr), shape=shape))
 
 
 def _dirichlet_power_f32(x: np.ndarray, x0: np.ndarray, half_k: np.float32, n: int) -> np.ndarray:

@@ -111,6 +111,21 @@ def test_link_snr_equals_gain_times_budget(paper):
         assert gain == pytest.approx(s.link_snr_lin[l] * scene.noise_w / (s.link_power_w[l] * s.path_gain_lin[row, c]),
                                      rel=1e-4)
         assert gain == pytest.approx(g[l].toarray().max(), rel=1e-6)  # main lobe on the aimed cell
+    # margin (background) links: SNR at the aimed margin cell from the geometry of that very pair
+    from lmcsn_opt.antenna import body_axes, direction_cosines
+    from lmcsn_opt.snapshot import path_gain_lin
+
+    r = eph.r_ecef_m[2][s.sat_interf]
+    axes = body_axes(r, eph.along_track_ecef[2][s.sat_interf])
+    for l in range(s.n_target_links, s.n_links, 397):
+        row, m = s.link_row[l], s.link_cell[l] - scene.n_cells
+        p = scene.margin_pos_m[m]
+        d = np.linalg.norm(r[row] - p)
+        el = np.arcsin(np.dot(r[row] - p, scene.margin_up[m]) / d)
+        u, v, w = direction_cosines(r[row:row + 1], axes[row:row + 1], p[None])
+        g = scene.service_array.gain_lin(u, v, w, u, v)[0, 0]
+        ref = s.link_power_w[l] * g * path_gain_lin(scene, el, d, 0.0) / scene.noise_w
+        assert s.link_snr_lin[l] == pytest.approx(ref, rel=1e-4)
     rx = s.rx_snr_lin()
     l = 7
     assert rx[l, s.link_cell[l]] == pytest.approx(s.link_snr_lin[l], rel=1e-4)
@@ -152,6 +167,17 @@ def test_snapshot_is_reproducible_and_seeded(paper):
     other = dataclasses.replace(cfg, study=dataclasses.replace(cfg.study, seed=cfg.study.seed + 1))
     s3 = snapshot.build_snapshot(snapshot.build_scene(other), eph, 2)
     assert not np.array_equal(s.path_gain_lin, s3.path_gain_lin)  # shadow fading depends on the seed
+
+
+def test_broadcast_cell_is_the_nearest(paper):
+    # each service cell's SSB beam aims at the broadcast cell with the nearest centre (great-circle)
+    cfg, scene, eph, s = paper
+    import h3
+
+    b = scene.bcells
+    for c in range(0, scene.n_cells, 37):
+        d = [h3.great_circle_distance(h3.cell_to_latlng(scene.cells[c]), h3.cell_to_latlng(x)) for x in b]
+        assert scene.cell_bcell[c] == int(np.argmin(d))
 
 
 def test_paper_snapshot_n_asset_matches_coverage_only(paper):

@@ -1,0 +1,189 @@
+"""Evaluation of a Decision: SINR per slot at every UE sample point, link-to-rate mapping, and a
+proportional-fair scheduler inside every lit beam, vectorised over cells.
+
+Per slot f of the hopping frame:
+- interference at a target cell centre = sum over every lit link (all satellites of the interfering
+  area, the serving one's other beams included) of its received SNR at that centre, minus the
+  serving beam's own contribution; a UE at sample point p of cell c served by link l gets
+  SINR = S(l, p) / (1 + I_other(f, c)), with S the serving SNR at the point (Snapshot.point_snr_lin)
+  and the interference taken at the cell centre (gains are stored toward cell centres; the serving
+  beam's roll-off inside the cell is exact at the points);
+- rate = W * SE(SINR), SE from the configured link-to-rate model.
+
+The snapshot is represented by a window of ``window_slots`` slots (the frame repeated a whole
+number of times): every UE's required bits are scaled by window/snapshot, PF runs slot by slot
+over the window with backlogs, and served bits are scaled back to the snapshot. PF (Jalali et al.,
+VTC 2000; Kelly 1997): in every slot each lit cell serves its backlogged UE with the largest
+r_i(t) / R_i; R_i <- (1 - 1/t_c) R_i + served_rate_i / t_c for every UE each slot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+FLOAT = np.float32
+
+
+def spectral_efficiency(sinr_lin, cfg) -> np.ndarray:
+    """Spectral efficiency (bit/s/Hz) from linear SINR.
+
+    tr36942_shannon: TR 36.942 Annex A.2: 0 below SINR_min; alpha log2(1 + SINR), capped at SE_max
+    (DL defaults alpha 0.6, SINR_min -10 dB, SE_max 4.4 bit/s/Hz, Table A.2.1.1-1).
+    shannon: log2(1 + SINR).
+    """
+    up = cfg.user_plane
+    sinr = np.asarray(sinr_lin, dtype=float)
+    se = np.log2(1.0 + np.maximum(sinr, 0.0))
+    if up.rate_model == "shannon":
+        return se
+    se = np.minimum(up.shannon_alpha * se, up.max_spectral_efficiency_bps_per_hz)
+    return np.where(sinr >= 10 ** (up.sinr_min_db / 10), se, 0.0)
+
+
+@dataclass(frozen=True)
+class FrameRadio:
+    """SINR-relevant quantities of one decision in one snapshot."""
+
+    serve_link: np.ndarray  # [slot, cell] serving link of each target cell in each frame slot, -1 unlit
+    interference_lin: np.ndarray  # [slot, cell] interference over noise at the cell centre (serving beam excluded)
+    lit_share: np.ndarray  # [cell] share of frame slots in which the cell is lit
+    energy_j: float  # RF energy of the beams lit on target cells over the snapshot
+    beam_slots: int  # (slot, beam) pairs lit on target cells in one frame
+
+
+def frame_radio(snap, decision) -> FrameRadio:
+    """Interference per frame slot and the serving link of every lit target cell."""
+    alpha = decision.alpha
+    F = alpha.shape[0]
+    nc = snap.scene.n_cells
+    rx = snap.rx_snr
+    interf = np.zeros((F, nc), dtype=FLOAT)
+    serve = -np.ones((F, nc), dtype=np.int64)
+    power_share = decision.power_share
+    for f in range(F):
+        lit = np.flatnonzero(alpha[f])
+        if lit.size == 0:
+            continue
+        w = np.ones(lit.size, dtype=FLOAT) if power_share is None else power_share[f, lit].astype(FLOAT)
+        interf[f] = np.asarray(w @ rx[lit]).ravel()
+        t = lit[lit < snap.n_target_links]
+        if t.size:
+            c = snap.link_cell[t]
+            strength = snap.link_snr_lin[t] * (1.0 if power_share is None else power_share[f, t])
+            order = np.lexsort((-strength, c))
+            first = np.ones(order.size, dtype=bool)
+            first[1:] = c[order][1:] != c[order][:-1]
+            best = t[order][first]
+            serve[f, snap.link_cell[best]] = best
+            own = np.asarray(rx[best, snap.link_cell[best]]).ravel()
+            ws = 1.0 if power_share is None else power_share[f, best]
+            interf[f, snap.link_cell[best]] -= (own * ws).astype(FLOAT)
+    np.maximum(interf, 0.0, out=interf)
+    lit_share = (serve >= 0).mean(axis=0)
+    tl = alpha[:, : snap.n_target_links]
+    p = snap.link_power_w[: snap.n_target_links]
+    if power_share is not None:
+        e_frame = float((tl * power_share[:, : snap.n_target_links] * p).sum())
+    else:
+        e_frame = float((tl * p).sum())
+    # the frame repeats over the snapshot: each frame slot holds T/F seconds
+    energy = e_frame * snap.scene.cfg.time.snapshot_s / F
+    return FrameRadio(serve, interf, lit_share, energy, int(tl.sum()))
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Per-snapshot outcome of one scheme."""
+
+    required_bits: np.ndarray  # [ue]
+    served_bits: np.ndarray  # [ue] over the snapshot
+    active_s: np.ndarray  # [ue] time with data in the snapshot
+    cell_required_bps: np.ndarray  # [cell]
+    cell_offered_bps: np.ndarray  # [cell]
+    lit_share: np.ndarray  # [cell]
+    serve_link: np.ndarray  # [slot, cell]
+    energy_j: float
+    pf_avg_bps: np.ndarray  # [ue] PF averages after the window (state for the next snapshot)
+
+
+def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndarray | None = None) -> EvalResult:
+    """Run the PF scheduler over the window for one decision. required_bits [ue] (inf = full buffer)."""
+    cfg = snap.scene.cfg
+    up = cfg.user_plane
+    T = cfg.time.snapshot_s
+    slot = cfg.time.slot_s
+    radio = frame_radio(snap, decision)
+    F = decision.n_slots
+    n_win = int(np.ceil(up.window_slots / F) * F)
+    scale = n_win * slot / T  # window time over snapshot time
+    n_ue = ues.n
+    avg = np.full(n_ue, 1.0) if pf_avg_bps is None else pf_avg_bps.copy()
+    served = np.zeros(n_ue)
+    active_slots = np.zeros(n_ue)
+    act = np.flatnonzero(required_bits > 0)
+    remaining = np.where(np.isinf(required_bits[act]), np.inf, required_bits[act] * scale)
+    a_cell = ues.cell[act]
+    a_point = ues.point[act]
+    bw = snap.scene.bandwidth_hz
+    # rates per frame slot of the active UEs (0 where their cell is unlit)
+    rate = np.zeros((F, act.size))
+    for f in range(F):
+        l = radio.serve_link[f, a_cell]
+        on = l >= 0
+        s = snap.point_snr_lin[l[on], a_point[on]].astype(float)
+        if decision.power_share is not None:
+            s = s * decision.power_share[f, l[on]]
+        sinr = s / (1.0 + radio.interference_lin[f, a_cell[on]])
+        bshare = 1.0 if decision.bandwidth_share is None else decision.bandwidth_share[f, l[on]]
+        rate[f, on] = bw * bshare * spectral_efficiency(sinr, cfg)
+    # candidates per frame slot, grouped by cell (active UEs are in cell order)
+    groups = []
+    for f in range(F):
+        idx = np.flatnonzero(rate[f] > 0)
+        if idx.size == 0:
+            groups.append(None)
+            continue
+        c = a_cell[idx]
+        starts = np.flatnonzero(np.r_[True, c[1:] != c[:-1]])
+        groups.append((idx, starts, np.diff(np.r_[starts, idx.size])))
+    a_avg = avg[act]
+    a_served = np.zeros(act.size)
+    a_active = np.zeros(act.size)
+    decay = 1.0 - 1.0 / up.pf_time_constant_slots
+    inv_tc = 1.0 / up.pf_time_constant_slots
+    for t in range(n_win):
+        f = t % F
+        has = remaining > 0
+        a_active += has
+        a_avg *= decay
+        g = groups[f]
+        if g is None:
+            continue
+        idx, starts, lens = g
+        m = np.where(has[idx], rate[f, idx] / a_avg[idx], -1.0)
+        mx = np.maximum.reduceat(m, starts)
+        hit = np.flatnonzero((m == np.repeat(mx, lens)) & (m > 0))
+        if hit.size == 0:
+            continue
+        seg = np.searchsorted(starts, hit, side="right") - 1
+        first = np.r_[True, seg[1:] != seg[:-1]]
+        win = idx[hit[first]]
+        bits = np.minimum(rate[f, win] * slot, remaining[win])
+        remaining[win] -= bits
+        a_served[win] += bits
+        a_avg[win] += (bits / slot) * inv_tc
+    served[act] = a_served / scale
+    active_slots[act] = a_active
+    avg[act] = a_avg
+    req_cell = np.bincount(ues.cell, weights=np.where(np.isinf(required_bits), 0.0, required_bits),
+                           minlength=snap.scene.n_cells)
+    if np.isinf(required_bits).any():
+        req_cell = np.full(snap.scene.n_cells, np.inf)
+    off_cell = np.bincount(ues.cell, weights=served, minlength=snap.scene.n_cells)
+    return EvalResult(
+        required_bits=required_bits, served_bits=served, active_s=active_slots * slot / scale,
+        cell_required_bps=req_cell / T, cell_offered_bps=off_cell / T, lit_share=radio.lit_share,
+        serve_link=radio.serve_link, energy_j=radio.energy_j, pf_avg_bps=avg,
+    )
