@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from lmcsn_opt import config, orbits, snapshot  # noqa: E402
+from lmcsn_opt._memory import keep_freed_memory  # noqa: E402
 
 
 def _median_time(fn, repeat=3):
@@ -58,6 +59,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--write", action="store_true", help="update docs/PERFORMANCE.md")
     args = ap.parse_args()
+    keep_freed_memory()
     cfg = config.load_study(ROOT / "studies" / "paper.toml").scenario()
     lines = []
     cpu = platform.processor() or platform.machine()

@@ -81,6 +81,64 @@ def cmd_link_budget(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    import datetime as dt
+    from pathlib import Path
+
+    from . import __version__, kpi, report, runner, store
+    from .scheme import scheme_names
+
+    study = load_study(args.study)
+    names = list(study.scenarios) if args.scenario is None else [study.scenario(args.scenario).scenario]
+    first = study.scenario(names[0])
+    if args.schemes is None:
+        schemes = list(first.schemes.user_plane)
+    else:
+        schemes = [x.strip() for x in args.schemes.split(",") if x.strip()]
+        known = scheme_names()
+        for x in schemes:
+            if x not in known:
+                raise ConfigError("--schemes", x, "a comma-separated list of " + ", ".join(known))
+        if not schemes or len(set(schemes)) != len(schemes):
+            raise ConfigError("--schemes", args.schemes, "a non-empty comma-separated list without repeats")
+    n = {name: _n_snapshots(args.snapshots if args.snapshots is not None else min(30, study.scenario(name).time.n_snapshots),
+                            study.scenario(name)) for name in names}
+    out = Path(args.out if args.out else Path("runs") / first.study.name)
+    out.mkdir(parents=True, exist_ok=True)
+    for old in ("kpis.csv", "kpis.md", "kpis.tex"):
+        (out / old).unlink(missing_ok=True)
+    manifest = {"study_file": str(args.study), "study_sha256": study.sha256, "seed": first.study.seed,
+                "scenarios": names, "schemes": schemes, "snapshots_requested": n, "snapshots_done": {},
+                "package_version": __version__, "versions": store.versions(),
+                "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
+    store.write_manifest(out, manifest)
+    rows, extras, files, timings = [], {}, [], {}
+    for name in names:
+        cfg = study.scenario(name)
+        res = runner.run_scenario(cfg, schemes, n[name], quiet=args.quiet)
+        rows += runner.kpi_rows(res)
+        for r in res.runs:
+            tot = kpi.summarise(kpi.unmet_capacity_total(r.records))
+            extras[(name, r.name)] = {"Unmet capacity, total over target cells": {"unit": "Mbit/s", **tot}}
+            timings[f"{name}/{r.name}"] = r.timings
+        timings[name] = res.timings
+        manifest["snapshots_done"][name] = n[name]
+        try:
+            files += report.write_figures(out, res)
+        except ImportError:
+            print("lmcsn: warning: matplotlib is not installed; figures skipped (pip install lmcsn-opt[plots])",
+                  file=sys.stderr)
+        store.write_manifest(out, manifest)
+    files += report.write_tables(out, rows, extras)
+    manifest.update(files=files, timings_s=timings, complete=True,
+                    finished_utc=dt.datetime.now(dt.timezone.utc).isoformat())
+    store.write_manifest(out, manifest)
+    if not args.quiet:
+        print(report.kpis_markdown(rows, extras))
+        print(f"wrote {out}/kpis.csv, kpis.md, kpis.tex, manifest.json and {len(files) - 3} figures")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="lmcsn", description="LEO mega-constellation network toolkit")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -97,11 +155,22 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--beam", choices=("service", "broadcast"), default="service")
     lb.add_argument("--json", action="store_true")
     lb.set_defaults(func=cmd_link_budget)
+    r = sub.add_parser("run", help="simulate the user plane and write the KPI tables and figures")
+    r.add_argument("study")
+    r.add_argument("--scenario", default=None, help="one scenario (default: all of the study)")
+    r.add_argument("--schemes", default=None, help="comma-separated user-plane schemes (default: the study's)")
+    r.add_argument("--snapshots", type=int, default=None, help="snapshots per scenario (default 30)")
+    r.add_argument("--out", default=None, help="run directory (default runs/STUDY_NAME)")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=cmd_run)
     return p
 
 
 def main(argv=None) -> int:
+    from ._memory import keep_freed_memory
+
     args = build_parser().parse_args(argv)
+    keep_freed_memory()
     try:
         return args.func(args)
     except ConfigError as exc:

@@ -181,8 +181,11 @@ class UserPlaneSection:
                                         "km", lo=0.0, hi=5000.0)
     frame_slots: int = _opt(0, "Slots of the beam-hopping frame; 0 = the round-robin frame (the fewest slots that"
                             " light every cell once under the avoidance rule).", lo=0, hi=10000)
-    window_slots: int = _opt(200, "Slots simulated per snapshot (the frame repeated; rounded up to whole frames);"
-                             " demands are scaled to the window and results back to the snapshot.", lo=1, hi=100000)
+    window_slots: int = _opt(500, "Minimum slots simulated per snapshot (the frame repeated, whole frames); demands"
+                             " are scaled to the window and results back to the snapshot.", lo=1, hi=10_000_000)
+    lit_slots_per_ue: float = _opt(2.0, "The window grows (up to max_window_slots and the snapshot) until every cell"
+                                   " is lit at least this many times per UE with data in it.", lo=0.0, hi=1000.0)
+    max_window_slots: int = _opt(5000, "Upper bound of the simulated window (slots).", lo=1, hi=10_000_000)
     pf_time_constant_slots: float = _opt(100.0, "PF averaging window t_c: R <- (1 - 1/t_c) R + r/t_c every slot.",
                                          "slots", lo=1.0, hi=1e7)
     rate_model: str = _opt("tr36942_shannon", "Link-to-rate mapping: attenuated and truncated Shannon (TR 36.942"

@@ -108,6 +108,24 @@ class EvalResult:
     pf_avg_bps: np.ndarray  # [ue] PF averages after the window (state for the next snapshot)
 
 
+def window_slots(cfg, F: int, serve_link: np.ndarray, active_cells: np.ndarray) -> int:
+    """Slots simulated for a snapshot: whole frames, at least user_plane.window_slots, grown until every
+    lit cell gets lit_slots_per_ue lit slots per UE with data (so PF can reach each backlogged UE),
+    capped by max_window_slots and by the snapshot itself; never fewer than one frame."""
+    up = cfg.user_plane
+    n_snap = max(int(round(cfg.time.snapshot_s / cfg.time.slot_s)), 1)
+    lit_per_frame = (serve_link >= 0).sum(axis=0)  # [cell]
+    need = up.window_slots
+    if active_cells.size:
+        n_act = np.bincount(active_cells, minlength=lit_per_frame.size)
+        on = lit_per_frame > 0
+        if on.any():
+            frames = np.max(np.ceil(up.lit_slots_per_ue * n_act[on] / lit_per_frame[on]))
+            need = max(need, int(frames) * F)
+    need = min(need, up.max_window_slots, n_snap)
+    return int(max(np.ceil(need / F), 1) * F)
+
+
 def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndarray | None = None) -> EvalResult:
     """Run the PF scheduler over the window for one decision. required_bits [ue] (inf = full buffer)."""
     cfg = snap.scene.cfg
@@ -116,13 +134,13 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
     slot = cfg.time.slot_s
     radio = frame_radio(snap, decision)
     F = decision.n_slots
-    n_win = int(np.ceil(up.window_slots / F) * F)
-    scale = n_win * slot / T  # window time over snapshot time
     n_ue = ues.n
+    act = np.flatnonzero(required_bits > 0)
+    n_win = window_slots(cfg, F, radio.serve_link, ues.cell[act])
+    scale = n_win * slot / T  # window time over snapshot time
     avg = np.full(n_ue, 1.0) if pf_avg_bps is None else pf_avg_bps.copy()
     served = np.zeros(n_ue)
     active_slots = np.zeros(n_ue)
-    act = np.flatnonzero(required_bits > 0)
     remaining = np.where(np.isinf(required_bits[act]), np.inf, required_bits[act] * scale)
     a_cell = ues.cell[act]
     a_point = ues.point[act]

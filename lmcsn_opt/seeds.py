@@ -14,6 +14,7 @@ SHADOW_FADING_POINTS = 2
 TRAFFIC = 3
 HOTSPOTS = 100
 UE_DROP = 101
+FIGURE_CELLS = 102
 SCENE = -1  # snapshot index used for scene-level (not per-snapshot) draws
 
 

@@ -347,11 +347,7 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
     pg_aim = np.concatenate([pg[t_row, t_cell], path_gain_lin(scene, m_el_link, m_d, 0.0)])
     link_snr = power * peak_aim * pg_aim / scene.noise_w
 
-    n_t_ = t_row.size
-    g_t, rx_t = _gain_csr(scene, t_row, t_u0, t_v0, u, v, elem, vis, power[:n_t_], pg)
-    g_m, rx_m = _gain_csr(scene, m_row, m_u0, m_v0, u, v, elem, vis, power[n_t_:], pg)
-    gain = sp.vstack([g_t, g_m], format="csr")
-    rx = sp.vstack([rx_t, rx_m], format="csr")
+    gain, rx = _gain_csr(scene, [(t_row, t_u0, t_v0), (m_row, m_u0, m_v0)], u, v, elem, vis, power, pg)
 
     # SNR at the sample points of each target-cell link's own cell
     pts = scene.point_pos_m[t_cell]  # [link, point, 3]
@@ -382,34 +378,39 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
     )
 
 
-def _gain_csr(scene: Scene, link_row, link_u0, link_v0, u, v, elem, vis, power_w, pg):
-    """Transmit gain [link, cell] of links (sorted by satellite row) toward the target cells their
-    satellite sees, and the received SNR [link, cell] = P * G * path gain / N, built satellite by
-    satellite (links of one satellite share the visible-cell set); two float32 CSR matrices with
-    the same sparsity."""
+def _gain_csr(scene: Scene, groups, u, v, elem, vis, power_w, pg):
+    """Transmit gain [link, cell] of the links toward the target cells their satellite sees, and the
+    received SNR [link, cell] = P * G * path gain / N: two float32 CSR matrices with one sparsity.
+
+    groups: consecutive link groups (row, u0, v0), each sorted by satellite row (target links, then
+    margin links); built satellite by satellite (links of one satellite share the visible-cell set)."""
     arr = scene.service_array
     half_k = np.float32(np.pi * arr.spacing_wl)
-    if link_row.size and np.any(np.diff(link_row) < 0):
-        raise ValueError("links must be sorted by satellite row")
-    counts = np.bincount(link_row, minlength=u.shape[0])
-    starts = np.concatenate([[0], np.cumsum(counts)])
-    g_parts, rx_parts, idx_parts = [], [], []
-    nnz = np.zeros(link_row.size, dtype=np.int64)
     u32, v32 = u.astype(FLOAT), v.astype(FLOAT)
-    for s in np.flatnonzero(counts):
-        sl = slice(starts[s], starts[s + 1])
-        cols = np.flatnonzero(vis[s])
-        g = _dirichlet_power_f32(u32[s, cols], link_u0[sl].astype(FLOAT), half_k, arr.nx)
-        g *= _dirichlet_power_f32(v32[s, cols], link_v0[sl].astype(FLOAT), half_k, arr.ny)
-        g *= (elem[s, cols] * arr.n_elements).astype(FLOAT)[None, :]
-        rx = g * (pg[s, cols] / scene.noise_w).astype(FLOAT)[None, :]
-        rx *= power_w[sl].astype(FLOAT)[:, None]
-        g_parts.append(g.ravel())
-        rx_parts.append(rx.ravel())
-        idx_parts.append(np.tile(cols.astype(np.int32), counts[s]))
-        nnz[sl] = cols.size
-    indptr = np.concatenate([[0], np.cumsum(nnz)])
-    shape = (link_row.size, u.shape[1])
+    g_parts, rx_parts, idx_parts, nnz_parts = [], [], [], []
+    base = 0
+    for link_row, link_u0, link_v0 in groups:
+        if link_row.size and np.any(np.diff(link_row) < 0):
+            raise ValueError("links must be sorted by satellite row")
+        counts = np.bincount(link_row, minlength=u.shape[0])
+        starts = np.concatenate([[0], np.cumsum(counts)])
+        nnz = np.zeros(link_row.size, dtype=np.int64)
+        for s in np.flatnonzero(counts):
+            sl = slice(starts[s], starts[s + 1])
+            cols = np.flatnonzero(vis[s])
+            g = _dirichlet_power_f32(u32[s, cols], link_u0[sl].astype(FLOAT), half_k, arr.nx)
+            g *= _dirichlet_power_f32(v32[s, cols], link_v0[sl].astype(FLOAT), half_k, arr.ny)
+            g *= (elem[s, cols] * arr.n_elements).astype(FLOAT)[None, :]
+            rx = g * (pg[s, cols] / scene.noise_w).astype(FLOAT)[None, :]
+            rx *= power_w[base + starts[s]: base + starts[s + 1]].astype(FLOAT)[:, None]
+            g_parts.append(g.ravel())
+            rx_parts.append(rx.ravel())
+            idx_parts.append(np.tile(cols.astype(np.int32), counts[s]))
+            nnz[sl] = cols.size
+        nnz_parts.append(nnz)
+        base += link_row.size
+    indptr = np.concatenate([[0], np.cumsum(np.concatenate(nnz_parts))])
+    shape = (base, u.shape[1])
     if not g_parts:
         z = sp.csr_matrix(shape, dtype=FLOAT)
         return z, z.copy()

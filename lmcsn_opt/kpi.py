@@ -1,0 +1,201 @@
+"""KPI definitions: one pure function per KPI, from per-snapshot records (docs/KPIS.md).
+
+Each KPI function returns a 1-D array of samples (cells x snapshots, UEs x snapshots or snapshots,
+as documented) in the KPI's reporting unit; ``summarise`` turns samples into p5/p50/p95/mean/n.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constants import SPEED_OF_LIGHT_MPS
+
+
+@dataclass(frozen=True)
+class SnapshotRecord:
+    """What the evaluator keeps of one (scenario, scheme, snapshot), target cells and their UEs only."""
+
+    index: int
+    time_s: float
+    n_asset: np.ndarray  # [cell] satellites with SSB SNR above the threshold
+    cell_required_bps: np.ndarray  # [cell] required bits / snapshot length
+    cell_offered_bps: np.ndarray  # [cell] served bits / snapshot length
+    lit_share: np.ndarray  # [cell] share of hopping-frame slots in which the cell is lit
+    ue_rate_bps: np.ndarray  # [ue with data] served bits / time with data (float32)
+    delivered_bits: float  # all served bits in the target cells
+    energy_j: float  # RF energy of the service beams lit on target cells
+    serving_delay_s: np.ndarray  # [cell] one-way delay to the satellite that lights the cell (nan: unlit)
+    nearest_delay_s: np.ndarray  # [cell] one-way delay to the highest-elevation satellite
+    hop_wait_slots: np.ndarray  # [cell] mean wait for the cell's next lit slot (nan: unlit)
+
+
+KPI_IDS = ("n_asset_coverage", "area_traffic_capacity", "service_availability", "peak_data_rate",
+           "user_experienced_data_rate", "unmet_capacity", "energy_efficiency", "user_plane_latency",
+           "control_plane_latency")
+UNITS = {
+    "n_asset_coverage": "satellites", "area_traffic_capacity": "kbit/s/km^2", "service_availability": "ratio",
+    "peak_data_rate": "Mbit/s", "user_experienced_data_rate": "Mbit/s", "unmet_capacity": "Mbit/s",
+    "energy_efficiency": "bit/J", "user_plane_latency": "ms", "control_plane_latency": "ms",
+}
+
+
+def _cat(recs, name):
+    return np.concatenate([np.asarray(getattr(r, name), dtype=float) for r in recs]) if recs else np.zeros(0)
+
+
+def n_asset_coverage(recs) -> np.ndarray:
+    """Satellites whose SSB SNR at the cell exceeds the threshold; samples over cells x snapshots."""
+    return _cat(recs, "n_asset")
+
+
+def area_traffic_capacity(recs, area_m2: float) -> np.ndarray:
+    """Served throughput per unit area of the target area, kbit/s/km^2; one sample per snapshot:
+    sum_c offered_c / sum_c area_c (true H3 areas)."""
+    return np.array([r.cell_offered_bps.sum() / 1e3 / (area_m2 / 1e6) for r in recs])
+
+
+def service_availability(recs) -> np.ndarray:
+    """Share of slots in which a cell is lit by at least one service beam; samples over cells x snapshots."""
+    return _cat(recs, "lit_share")
+
+
+PRB_TABLE = {  # TS 38.101-1 Table 5.3.2-1: maximum transmission bandwidth N_RB per (SCS kHz, BW MHz)
+    15.0: {5: 25, 10: 52, 15: 79, 20: 106, 25: 133, 30: 160, 35: 188, 40: 216, 45: 242, 50: 270},
+    30.0: {5: 11, 10: 24, 15: 38, 20: 51, 25: 65, 30: 78, 35: 92, 40: 106, 45: 119, 50: 133, 60: 162, 70: 189,
+           80: 217, 90: 245, 100: 273},
+    60.0: {10: 11, 15: 18, 20: 24, 25: 31, 30: 38, 35: 44, 40: 51, 45: 58, 50: 65, 60: 79, 70: 93, 80: 107,
+           90: 121, 100: 135},
+}
+
+
+def n_prb(bandwidth_mhz: float, scs_khz: float) -> int:
+    """PRBs in the channel: TS 38.101-1 Table 5.3.2-1 where listed, else floor(0.9 W / (12 SCS))."""
+    tab = PRB_TABLE.get(scs_khz, {})
+    if float(bandwidth_mhz).is_integer() and int(bandwidth_mhz) in tab:
+        return tab[int(bandwidth_mhz)]
+    return int(np.floor(0.9 * bandwidth_mhz * 1e3 / (12 * scs_khz)))
+
+
+def peak_data_rate(cfg) -> np.ndarray:
+    """Analytical peak rate (Mbit/s), TS 38.306 section 4.1.2:
+    1e-6 * v_layers * Q_m * f * R_max * N_PRB * 12 / T_s * (1 - OH), R_max = 948/1024, f = 1,
+    T_s = 1e-3 / (14 * 2^mu). One sample."""
+    k = cfg.kpi
+    mu = int(round(np.log2(k.subcarrier_spacing_khz / 15.0)))
+    ts = 1e-3 / (14 * 2**mu)
+    prb = n_prb(cfg.radio.bandwidth_mhz, k.subcarrier_spacing_khz)
+    r = 1e-6 * k.peak_layers * k.peak_modulation_order * 1.0 * (948 / 1024) * prb * 12 / ts * (1 - k.peak_overhead)
+    return np.array([r])
+
+
+def user_experienced_data_rate(recs) -> np.ndarray:
+    """Per-UE throughput while it has data (served bits / time with data), Mbit/s; samples over the
+    UEs with data in each snapshot (ITU-R M.2410: the 5th percentile is the KPI)."""
+    return _cat(recs, "ue_rate_bps") / 1e6
+
+
+def unmet_capacity(recs) -> np.ndarray:
+    """Required minus offered rate per cell (Mbit/s, >= 0); samples over cells x snapshots
+    (nan under full buffer, where the requirement is unbounded)."""
+    req, off = _cat(recs, "cell_required_bps"), _cat(recs, "cell_offered_bps")
+    return np.where(np.isinf(req), np.nan, _unmet_bps(req, off) / 1e6)
+
+
+def _unmet_bps(req, off):
+    """max(required - offered, 0), with float round-off (< 1e-9 of the requirement) set to 0."""
+    d = np.maximum(np.asarray(req) - np.asarray(off), 0.0)
+    with np.errstate(invalid="ignore"):
+        return np.where(d <= 1e-9 * np.abs(req), 0.0, d)
+
+
+def unmet_capacity_total(recs) -> np.ndarray:
+    """Required minus offered rate summed over the target cells (Mbit/s); one sample per snapshot."""
+    return np.array([np.nan if np.isinf(r.cell_required_bps).any() else
+                     _unmet_bps(r.cell_required_bps, r.cell_offered_bps).sum() / 1e6 for r in recs])
+
+
+def energy_efficiency(recs) -> np.ndarray:
+    """Delivered bits per joule of service-beam RF energy in the target area; one sample per snapshot."""
+    return np.array([r.delivered_bits / r.energy_j if r.energy_j > 0 else np.nan for r in recs])
+
+
+def user_plane_latency(recs, cfg) -> np.ndarray:
+    """Analytical one-way DL user-plane latency over the radio interface (ms), regenerative payload;
+    samples over lit cells x snapshots:
+    t_gNB + (0.5 + wait) slot + 1 slot + d/c + t_UE + p_BLER * (t_UE + 1 slot + d/c + t_gNB + wait slots
+    + 1 slot + d/c), with wait the mean number of slots until the cell's beam is lit (beam hopping)."""
+    k, slot = cfg.kpi, cfg.time.slot_s
+    g, u = k.gnb_processing_ms / 1e3, k.ue_processing_ms / 1e3
+    out = []
+    for r in recs:
+        d, w = r.serving_delay_s, r.hop_wait_slots
+        ok = np.isfinite(d) & np.isfinite(w)
+        d, w = d[ok], w[ok]
+        first = g + (0.5 + w) * slot + slot + d + u
+        retx = u + slot + d + g + w * slot + slot + d
+        out.append((first + k.harq_bler * retx) * 1e3)
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def control_plane_latency(recs, cfg) -> np.ndarray:
+    """Analytical idle-to-connected latency (ms) with 4-step random access and RRC setup (TS 38.300
+    section 9.2.6); samples over cells x snapshots, d = one-way delay to the highest-elevation satellite:
+    T_PRACH / 2 + (slot + d) [Msg1] + (t_gNB + slot + d) [RAR] + (t_UE + slot + d) [Msg3 RRC request]
+    + (t_RRC + slot + d) [Msg4 RRC setup] + (t_RRC + slot + d) [Msg5 RRC setup complete]."""
+    k, slot = cfg.kpi, cfg.time.slot_s
+    g, u, rrc = k.gnb_processing_ms / 1e3, k.ue_processing_ms / 1e3, k.rrc_processing_ms / 1e3
+    wait = cfg.access.prach_period_ms / 1e3 / 2
+    out = [(wait + 5 * slot + 5 * r.nearest_delay_s + g + u + 2 * rrc) * 1e3 for r in recs]
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def samples(kpi: str, recs, cfg, area_m2: float) -> np.ndarray:
+    """Samples of one KPI by id."""
+    if kpi == "n_asset_coverage":
+        return n_asset_coverage(recs)
+    if kpi == "area_traffic_capacity":
+        return area_traffic_capacity(recs, area_m2)
+    if kpi == "service_availability":
+        return service_availability(recs)
+    if kpi == "peak_data_rate":
+        return peak_data_rate(cfg)
+    if kpi == "user_experienced_data_rate":
+        return user_experienced_data_rate(recs)
+    if kpi == "unmet_capacity":
+        return unmet_capacity(recs)
+    if kpi == "energy_efficiency":
+        return energy_efficiency(recs)
+    if kpi == "user_plane_latency":
+        return user_plane_latency(recs, cfg)
+    if kpi == "control_plane_latency":
+        return control_plane_latency(recs, cfg)
+    raise KeyError(kpi)
+
+
+def summarise(x: np.ndarray) -> dict[str, float]:
+    """p5/p50/p95/mean over the finite samples, and their count n."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"p5": np.nan, "p50": np.nan, "p95": np.nan, "mean": np.nan, "n": 0}
+    p5, p50, p95 = np.percentile(x, [5, 50, 95])
+    return {"p5": float(p5), "p50": float(p50), "p95": float(p95), "mean": float(x.mean()), "n": int(x.size)}
+
+
+def hop_wait_slots(lit: np.ndarray) -> np.ndarray:
+    """Mean slots from a uniformly random slot until the cell's next lit slot (0 if lit in it),
+    cyclic frame; lit [slot, cell] bool -> [cell] (nan for a cell never lit).
+    A gap of g slots between consecutive lit slots contributes g (g - 1) / 2 slot-waits."""
+    F, C = lit.shape
+    out = np.full(C, np.nan)
+    for c in np.flatnonzero(lit.any(axis=0)):
+        s = np.flatnonzero(lit[:, c])
+        gaps = np.diff(np.r_[s, s[0] + F])
+        out[c] = np.sum(gaps * (gaps - 1) / 2) / F
+    return out
+
+
+def delay_s(slant_m) -> np.ndarray:
+    return np.asarray(slant_m, dtype=float) / SPEED_OF_LIGHT_MPS

@@ -1,0 +1,189 @@
+"""Reports: KPI tables (CSV, Markdown, LaTeX) and figures (CDFs, cell maps, required vs offered)."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import numpy as np
+
+from . import kpi, seeds
+from .store import atomic_write_bytes, atomic_write_text
+
+CSV_HEADER = ("scenario", "scheme", "kpi", "unit", "p5", "p50", "p95", "mean", "n")
+KPI_LABELS = {
+    "n_asset_coverage": "N-asset coverage", "area_traffic_capacity": "Area traffic capacity",
+    "service_availability": "Service availability", "peak_data_rate": "Peak data rate",
+    "user_experienced_data_rate": "User experienced data rate", "unmet_capacity": "Unmet capacity per cell",
+    "energy_efficiency": "Energy efficiency", "user_plane_latency": "User-plane latency",
+    "control_plane_latency": "Control-plane latency",
+}
+
+
+def _fmt(x, digits=4) -> str:
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    if x is None or not np.isfinite(x):
+        return "nan"
+    return f"{x:.{digits}g}"
+
+
+def kpis_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CSV_HEADER)
+    for r in rows:
+        w.writerow([r["scenario"], r["scheme"], r["kpi"], r["unit"]] + [_fmt(r[k], 6) for k in ("p5", "p50", "p95", "mean")]
+                   + [r["n"]])
+    return buf.getvalue()
+
+
+def _blocks(rows):
+    out = {}
+    for r in rows:
+        out.setdefault((r["scenario"], r["scheme"]), []).append(r)
+    return out
+
+
+def kpis_markdown(rows: list[dict], extras: dict | None = None) -> str:
+    lines = ["# KPI table", "", "Percentiles over cells (or UEs) and snapshots; see docs/KPIS.md for every definition.", ""]
+    for (scen, sch), rs in _blocks(rows).items():
+        lines += [f"## {scen} / {sch}", "", "| KPI | unit | 5% | 50% | 95% | mean | n |", "|---|---|---|---|---|---|---|"]
+        for r in rs:
+            lines.append(f"| {KPI_LABELS.get(r['kpi'], r['kpi'])} | {r['unit']} | {_fmt(r['p5'])} | {_fmt(r['p50'])} |"
+                         f" {_fmt(r['p95'])} | {_fmt(r['mean'])} | {r['n']} |")
+        if extras and (scen, sch) in extras:
+            for label, s in extras[(scen, sch)].items():
+                lines.append(f"| {label} | {s['unit']} | {_fmt(s['p5'])} | {_fmt(s['p50'])} | {_fmt(s['p95'])} |"
+                             f" {_fmt(s['mean'])} | {s['n']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _tex(s: str) -> str:
+    return (s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
+            .replace("^2", r"$^2$").replace("#", r"\#"))
+
+
+def kpis_latex(rows: list[dict], extras: dict | None = None) -> str:
+    """A booktabs table: KPIs as rows, 5/50/95 % and mean as columns, one block per scenario and scheme."""
+    lines = [r"% requires \usepackage{booktabs}", r"\begin{tabular}{llrrrr}", r"\toprule",
+             r"KPI & Unit & 5\% & 50\% & 95\% & Mean \\"]
+    for (scen, sch), rs in _blocks(rows).items():
+        lines += [r"\midrule", rf"\multicolumn{{6}}{{l}}{{\textbf{{{_tex(scen)} / {_tex(sch)}}}}} \\", r"\midrule"]
+        items = [(KPI_LABELS.get(r["kpi"], r["kpi"]), r) for r in rs]
+        if extras and (scen, sch) in extras:
+            items += list(extras[(scen, sch)].items())
+        for label, r in items:
+            lines.append(f"{_tex(label)} & {_tex(r['unit'])} & {_fmt(r['p5'])} & {_fmt(r['p50'])} & {_fmt(r['p95'])}"
+                         rf" & {_fmt(r['mean'])} \\")
+    lines += [r"\bottomrule", r"\end{tabular}", ""]
+    return "\n".join(lines)
+
+
+def write_tables(out: Path, rows: list[dict], extras: dict | None = None) -> list[str]:
+    atomic_write_text(out / "kpis.csv", kpis_csv(rows))
+    atomic_write_text(out / "kpis.md", kpis_markdown(rows, extras))
+    atomic_write_text(out / "kpis.tex", kpis_latex(rows, extras))
+    return ["kpis.csv", "kpis.md", "kpis.tex"]
+
+
+# --- figures ------------------------------------------------------------------
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _cell_polys(scene):
+    from . import cells as cellmod
+
+    return [cellmod.boundary_deg(c)[:, ::-1] for c in scene.cells]  # (lon, lat)
+
+
+def sampled_cells(scene, n: int = 10) -> np.ndarray:
+    """Cells for the required-vs-offered figure: up to half hotspots, the rest random (seeded)."""
+    rng = seeds.rng_for(scene.cfg.study.seed, seeds.SCENE, seeds.FIGURE_CELLS)
+    hot = scene.hotspots[: n // 2]
+    rest = np.setdiff1d(np.arange(scene.n_cells), scene.hotspots)
+    pick = rng.choice(rest, size=min(n - hot.size, rest.size), replace=False)
+    return np.concatenate([hot, np.sort(pick)])
+
+
+def write_figures(out: Path, result) -> list[str]:
+    """CDF of per-UE experienced rate per scheme; maps of service availability and unmet capacity;
+    required vs offered rate for 10 sampled cells (hotspots included)."""
+    plt = _plt()
+    from matplotlib.collections import PolyCollection
+
+    fig_dir = out / "figures"
+    scen = result.cfg.scenario
+    written = []
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for run in result.runs:
+        x = np.sort(kpi.user_experienced_data_rate(run.records))
+        if x.size:
+            ax.plot(x, np.arange(1, x.size + 1) / x.size, label=run.name)
+    ax.set_xscale("log")
+    ax.set_xlabel("user experienced data rate (Mbit/s)")
+    ax.set_ylabel("CDF")
+    ax.set_title(f"{scen}: per-UE experienced rate")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    _save(fig, fig_dir / f"cdf_ue_rate_{scen}.png")
+    plt.close(fig)
+    written.append(f"figures/cdf_ue_rate_{scen}.png")
+    polys = _cell_polys(result.scene)
+    for run in result.runs:
+        avail = np.mean([r.lit_share for r in run.records], axis=0)
+        unmet = np.mean([np.where(np.isinf(r.cell_required_bps), np.nan,
+                                  np.maximum(r.cell_required_bps - r.cell_offered_bps, 0)) / 1e6
+                         for r in run.records], axis=0)
+        for name, vals, label in (("service_availability", avail, "service availability"),
+                                  ("unmet_capacity", unmet, "mean unmet capacity (Mbit/s)")):
+            fig, ax = plt.subplots(figsize=(6.5, 5.5))
+            pc = PolyCollection(polys, array=vals, cmap="viridis", edgecolors="none")
+            ax.add_collection(pc)
+            ax.autoscale_view()
+            ax.set_aspect(1 / np.cos(np.deg2rad(np.mean(result.scene.cell_lat_deg))))
+            ax.set_xlabel("longitude (deg)")
+            ax.set_ylabel("latitude (deg)")
+            ax.set_title(f"{scen} / {run.name}: {label}")
+            fig.colorbar(pc, ax=ax, label=label)
+            fname = f"figures/map_{name}_{scen}_{run.name}.png"
+            _save(fig, out / fname)
+            plt.close(fig)
+            written.append(fname)
+        cells = sampled_cells(result.scene)
+        t = np.array([r.time_s for r in run.records])
+        req = np.array([r.cell_required_bps[cells] for r in run.records]) / 1e6
+        off = np.array([r.cell_offered_bps[cells] for r in run.records]) / 1e6
+        fig, axes = plt.subplots(2, 5, figsize=(15, 5.5), sharex=True)
+        hot = set(result.scene.hotspots.tolist())
+        for j, ax in enumerate(axes.ravel()[: cells.size]):
+            ax.plot(t, req[:, j], label="required")
+            ax.plot(t, off[:, j], "--", label="offered")
+            ax.set_title(f"cell {cells[j]}{' (hotspot)' if cells[j] in hot else ''}", fontsize=9)
+            ax.grid(True, alpha=0.3)
+        axes[0, 0].legend(fontsize=8)
+        for ax in axes[1]:
+            ax.set_xlabel("time (s)")
+        axes[0, 0].set_ylabel("Mbit/s")
+        axes[1, 0].set_ylabel("Mbit/s")
+        fig.suptitle(f"{scen} / {run.name}: required vs offered rate")
+        fname = f"figures/required_vs_offered_{scen}_{run.name}.png"
+        _save(fig, out / fname)
+        plt.close(fig)
+        written.append(fname)
+    return written

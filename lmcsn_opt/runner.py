@@ -1,0 +1,129 @@
+"""The snapshot loop: geometry -> snapshot -> traffic -> scheme.decide -> evaluate -> records.
+
+Snapshots are built once and shared by every scheme of a scenario; each scheme keeps its own
+traffic backlog, PF averages and scheme state across snapshots (the user plane is sequential in
+time because of the backlog). Session arrivals are drawn per (seed, snapshot), so every scheme sees
+the same traffic.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import evaluate, kpi, orbits, scheme, snapshot, traffic
+from .constants import SPEED_OF_LIGHT_MPS
+
+
+@dataclass
+class SchemeRun:
+    name: str
+    impl: object
+    state: object = None
+    traffic: object = None
+    pf_avg: np.ndarray | None = None
+    records: list = field(default_factory=list)
+    timings: dict = field(default_factory=lambda: {"decide_s": 0.0, "evaluate_s": 0.0})
+
+
+class Progress:
+    """One stderr line: snapshots done, rate and ETA."""
+
+    def __init__(self, total: int, label: str, quiet: bool = False):
+        self.total, self.label, self.quiet = total, label, quiet
+        self.t0 = time.perf_counter()
+        self.done = 0
+
+    def step(self, n: int = 1) -> None:
+        self.done += n
+        if self.quiet:
+            return
+        dt = time.perf_counter() - self.t0
+        rate = self.done / dt if dt > 0 else 0.0
+        eta = (self.total - self.done) / rate if rate > 0 else float("nan")
+        bar = "#" * int(30 * self.done / self.total)
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {self.done}/{self.total} snapshots, {rate:.2f}/s, ETA {eta:.0f} s ")
+        if self.done == self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def record_of(snap, res: evaluate.EvalResult) -> kpi.SnapshotRecord:
+    """Keep what the KPIs need (target cells and their UEs)."""
+    nc = snap.scene.n_cells
+    lit = res.serve_link >= 0
+    # serving delay: the link lighting the cell in its first lit slot
+    first = np.argmax(lit, axis=0)
+    link = res.serve_link[first, np.arange(nc)]
+    d_serv = np.full(nc, np.nan)
+    on = link >= 0
+    d_serv[on] = snap.slant_m[snap.link_row[link[on]], np.arange(nc)[on]] / SPEED_OF_LIGHT_MPS
+    el = np.where(snap.visible, snap.elevation_rad, -np.inf)
+    best = np.argmax(el, axis=0)
+    d_near = snap.slant_m[best, np.arange(nc)].astype(float) / SPEED_OF_LIGHT_MPS
+    d_near[~snap.visible.any(axis=0)] = np.nan
+    has = res.active_s > 0
+    rate = (res.served_bits[has] / res.active_s[has]).astype(np.float32)
+    return kpi.SnapshotRecord(
+        index=snap.index, time_s=snap.time_s, n_asset=snap.n_asset.copy(),
+        cell_required_bps=res.cell_required_bps, cell_offered_bps=res.cell_offered_bps, lit_share=res.lit_share,
+        ue_rate_bps=rate, delivered_bits=float(res.served_bits.sum()), energy_j=res.energy_j,
+        serving_delay_s=d_serv, nearest_delay_s=d_near, hop_wait_slots=kpi.hop_wait_slots(lit),
+    )
+
+
+@dataclass
+class ScenarioResult:
+    cfg: object
+    scene: object
+    ues: object
+    runs: list  # [SchemeRun]
+    timings: dict
+
+
+def run_scenario(cfg, scheme_names, n_snapshots: int, quiet: bool = False) -> ScenarioResult:
+    """Simulate one scenario for every scheme over the first n_snapshots snapshots."""
+    t0 = time.perf_counter()
+    scene = snapshot.build_scene(cfg)
+    ues = traffic.drop_ues(scene)
+    eph = orbits.ephemeris_from_config(cfg, n_snapshots)
+    timings = {"setup_s": time.perf_counter() - t0, "snapshot_s": 0.0, "traffic_s": 0.0}
+    runs = [SchemeRun(n, scheme.make(n, cfg), traffic=traffic.initial_state(ues)) for n in scheme_names]
+    prog = Progress(n_snapshots, f"{cfg.scenario}", quiet)
+    for k in range(n_snapshots):
+        t = time.perf_counter()
+        snap = snapshot.build_snapshot(scene, eph, k)
+        timings["snapshot_s"] += time.perf_counter() - t
+        for run in runs:
+            t = time.perf_counter()
+            req, run.traffic = traffic.required_bits(cfg, ues, run.traffic, k, float(eph.times_s[k]))
+            demand = np.bincount(ues.cell, weights=req, minlength=scene.n_cells)
+            s = snap.with_demand(demand)
+            timings["traffic_s"] += time.perf_counter() - t
+            t = time.perf_counter()
+            decision, run.state = run.impl.decide(s, run.state)
+            t2 = time.perf_counter()
+            res = evaluate.evaluate(s, decision, ues, req, run.pf_avg)
+            t3 = time.perf_counter()
+            run.timings["decide_s"] += t2 - t
+            run.timings["evaluate_s"] += t3 - t2
+            run.pf_avg = res.pf_avg_bps
+            run.traffic = traffic.after_service(run.traffic, req, res.served_bits)
+            run.records.append(record_of(s, res))
+        prog.step()
+    timings["total_s"] = time.perf_counter() - t0
+    return ScenarioResult(cfg, scene, ues, runs, timings)
+
+
+def kpi_rows(result: ScenarioResult) -> list[dict]:
+    """One row per (scheme, KPI): scenario, scheme, kpi, unit, p5, p50, p95, mean, n."""
+    rows = []
+    area = result.scene.target_area_m2
+    for run in result.runs:
+        for k in kpi.KPI_IDS:
+            s = kpi.summarise(kpi.samples(k, run.records, result.cfg, area))
+            rows.append({"scenario": result.cfg.scenario, "scheme": run.name, "kpi": k, "unit": kpi.UNITS[k], **s})
+    return rows
