@@ -156,22 +156,48 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
         sinr = s / (1.0 + radio.interference_lin[f, a_cell[on]])
         bshare = 1.0 if decision.bandwidth_share is None else decision.bandwidth_share[f, l[on]]
         rate[f, on] = bw * bshare * spectral_efficiency(sinr, cfg)
-    # candidates per frame slot, grouped by cell (active UEs are in cell order)
+    a_served, a_active, a_avg = pf_schedule(rate, a_cell, remaining, avg[act], n_win, slot,
+                                            up.pf_time_constant_slots)
+    served[act] = a_served / scale
+    active_slots[act] = a_active
+    avg[act] = a_avg
+    req_cell = np.bincount(ues.cell, weights=np.where(np.isinf(required_bits), 0.0, required_bits),
+                           minlength=snap.scene.n_cells)
+    if np.isinf(required_bits).any():
+        req_cell = np.full(snap.scene.n_cells, np.inf)
+    off_cell = np.bincount(ues.cell, weights=served, minlength=snap.scene.n_cells)
+    return EvalResult(
+        required_bits=required_bits, served_bits=served, active_s=active_slots * slot / scale,
+        cell_required_bps=req_cell / T, cell_offered_bps=off_cell / T, lit_share=radio.lit_share,
+        serve_link=radio.serve_link, energy_j=radio.energy_j, pf_avg_bps=avg,
+    )
+
+
+def pf_schedule(rate: np.ndarray, cell: np.ndarray, remaining: np.ndarray, avg: np.ndarray, n_slots: int,
+                slot_s: float, tc_slots: float):
+    """Proportional-fair scheduling over n_slots slots, vectorised over cells.
+
+    rate [frame_slot, ue] bit/s of each UE in each slot of the repeating frame (0: its cell unlit);
+    cell [ue] (non-decreasing); remaining [ue] bits (inf: full buffer); avg [ue] PF averages R (bit/s).
+    Each slot t (frame slot t mod F), every cell serves its UE with data maximising rate / R; then
+    R <- (1 - 1/t_c) R for all UEs and R_winner += served_rate / t_c.
+    Returns (served bits [ue], slots with data [ue], final R [ue]); ``remaining`` is consumed in place."""
+    F = rate.shape[0]
     groups = []
     for f in range(F):
         idx = np.flatnonzero(rate[f] > 0)
         if idx.size == 0:
             groups.append(None)
             continue
-        c = a_cell[idx]
+        c = cell[idx]
         starts = np.flatnonzero(np.r_[True, c[1:] != c[:-1]])
         groups.append((idx, starts, np.diff(np.r_[starts, idx.size])))
-    a_avg = avg[act]
-    a_served = np.zeros(act.size)
-    a_active = np.zeros(act.size)
-    decay = 1.0 - 1.0 / up.pf_time_constant_slots
-    inv_tc = 1.0 / up.pf_time_constant_slots
-    for t in range(n_win):
+    a_avg = np.asarray(avg, dtype=float).copy()
+    a_served = np.zeros(rate.shape[1])
+    a_active = np.zeros(rate.shape[1])
+    decay = 1.0 - 1.0 / tc_slots
+    inv_tc = 1.0 / tc_slots
+    for t in range(n_slots):
         f = t % F
         has = remaining > 0
         a_active += has
@@ -188,20 +214,8 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
         seg = np.searchsorted(starts, hit, side="right") - 1
         first = np.r_[True, seg[1:] != seg[:-1]]
         win = idx[hit[first]]
-        bits = np.minimum(rate[f, win] * slot, remaining[win])
+        bits = np.minimum(rate[f, win] * slot_s, remaining[win])
         remaining[win] -= bits
         a_served[win] += bits
-        a_avg[win] += (bits / slot) * inv_tc
-    served[act] = a_served / scale
-    active_slots[act] = a_active
-    avg[act] = a_avg
-    req_cell = np.bincount(ues.cell, weights=np.where(np.isinf(required_bits), 0.0, required_bits),
-                           minlength=snap.scene.n_cells)
-    if np.isinf(required_bits).any():
-        req_cell = np.full(snap.scene.n_cells, np.inf)
-    off_cell = np.bincount(ues.cell, weights=served, minlength=snap.scene.n_cells)
-    return EvalResult(
-        required_bits=required_bits, served_bits=served, active_s=active_slots * slot / scale,
-        cell_required_bps=req_cell / T, cell_offered_bps=off_cell / T, lit_share=radio.lit_share,
-        serve_link=radio.serve_link, energy_j=radio.energy_j, pf_avg_bps=avg,
-    )
+        a_avg[win] += (bits / slot_s) * inv_tc
+    return a_served, a_active, a_avg
