@@ -45,9 +45,11 @@ class Progress:
         rate = self.done / dt if dt > 0 else 0.0
         eta = (self.total - self.done) / rate if rate > 0 else float("nan")
         bar = "#" * int(30 * self.done / self.total)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {self.done}/{self.total} snapshots, {rate:.2f}/s, ETA {eta:.0f} s ")
-        if self.done == self.total:
-            sys.stderr.write("\n")
+        text = f"{self.label} [{bar:<30}] {self.done}/{self.total} snapshots, {rate:.2f}/s, ETA {eta:.0f} s"
+        if sys.stderr.isatty():
+            sys.stderr.write("\r" + text + (" \n" if self.done == self.total else " "))
+        elif self.done == self.total or self.done % max(1, self.total // 10) == 0:
+            sys.stderr.write(text + "\n")  # a log, not a terminal: one line per tenth
         sys.stderr.flush()
 
 
