@@ -37,9 +37,11 @@ class Greedy:
         links = serve[has]
         F = cfg.user_plane.frame_slots or round_robin_frame(snap, links, offset=snap.index).shape[0]
         demand = snap.demand_bits if snap.demand_bits is not None else np.full(snap.scene.n_cells, np.inf)
-        unmet = np.where(np.isfinite(demand[snap.link_cell[links]]), demand[snap.link_cell[links]], 1e30)
         per_slot = (snap.scene.bandwidth_hz * spectral_efficiency(snap.link_snr_lin[links], cfg)
                     * cfg.time.snapshot_s / F)
+        d = demand[snap.link_cell[links]]
+        # full buffer: a cell can absorb continuous service for the whole snapshot (F lit slots' worth)
+        unmet = np.where(np.isfinite(d), d, F * per_slot)
         alpha = np.zeros((F, snap.n_links), dtype=bool)
         for f in range(F):
             st = _SlotState(snap)

@@ -69,46 +69,48 @@ class _SlotState:
 
 
 def round_robin_frame(snap, links: np.ndarray, offset: int = 0, max_slots: int | None = None,
-                      prior: np.ndarray | None = None) -> np.ndarray:
+                      prior: np.ndarray | None = None, wait: np.ndarray | None = None) -> np.ndarray:
     """Light every link of ``links`` once, slot after slot: each satellite walks its queue (cells in
     H3-index order, rotated by ``offset``) and lights the next cells that fit its beam budget and the
     avoidance rule; cells that do not fit wait at the head of the queue for the next slot; satellites
-    take turns in a rotating order. Stops when every link is lit, after ``max_slots`` slots, or when a
-    slot makes no progress. ``prior`` [slot, link]: beams already lit (count toward budgets and block).
+    take turns in a rotating order; with ``wait`` [aim_cell] (snapshots since each cell was last lit),
+    the longest-waiting cells go first. Stops when every link is lit, after ``max_slots`` slots, or when
+    a slot makes no progress. ``prior`` [slot, link]: beams already lit (count toward budgets and block).
     Returns alpha [slot, link] (at least the prior's slots)."""
     L = snap.n_links
     links = np.asarray(links, dtype=np.int64)
     rows = snap.link_row[links]
-    queues = []
-    for r in np.unique(rows):
-        q = links[rows == r]
-        q = q[np.argsort(snap.link_cell[q], kind="stable")]
-        if q.size:
-            k = offset % q.size
-            q = np.concatenate([q[k:], q[:k]])
-        queues.append(list(q))
+    # per link: its satellite's queue index qi and its position in that queue (H3-index order rotated)
+    qi = np.zeros(links.size, dtype=np.int64)
+    pos = np.zeros(links.size, dtype=np.int64)
+    uniq = np.unique(rows)
+    for j, r in enumerate(uniq):
+        sel = np.flatnonzero(rows == r)
+        sel = sel[np.argsort(snap.link_cell[links[sel]], kind="stable")]
+        k = offset % sel.size
+        qi[sel] = j
+        pos[sel] = (np.arange(sel.size) - k) % sel.size
+    w = np.zeros(links.size) if wait is None else np.asarray(wait, dtype=float)[snap.link_cell[links]]
+    n_q = max(uniq.size, 1)
+    pending = np.ones(links.size, dtype=bool)
     slots = []
     f = 0
     n_prior = 0 if prior is None else prior.shape[0]
-    while any(queues):
+    while pending.any():
         if max_slots is not None and f >= max_slots:
             break
         st = _SlotState(snap, prior[f] if f < n_prior else None)
         lit = np.zeros(L, dtype=bool) if f >= n_prior else prior[f].copy()
+        # longest-waiting first, then satellites in a rotating turn, then each satellite's queue order
+        order = np.lexsort((pos, (qi + f + offset) % n_q, -w))
         progress = False
-        n_q = len(queues)
-        for j in range(n_q):
-            qi = (j + f + offset) % n_q
-            q = queues[qi]
-            keep = []
-            for l in q:
-                if st.can(l):
-                    st.light(l)
-                    lit[l] = True
-                    progress = True
-                else:
-                    keep.append(l)
-            queues[qi] = keep
+        for i in order[pending[order]]:
+            l = links[i]
+            if st.can(l):
+                st.light(l)
+                lit[l] = True
+                pending[i] = False
+                progress = True
         slots.append(lit)
         f += 1
         if not progress and f >= n_prior:

@@ -28,23 +28,25 @@ class RoundRobin:
         self.cfg, self.options = cfg, options
 
     def decide(self, snap, state):
-        serve = default_serving_links(snap)[: snap.scene.n_cells]
+        """state: snapshots since each target cell was last lit (used when user_plane.frame_slots cuts the
+        frame short, so the cells left dark go first in the next snapshot)."""
+        nc = snap.scene.n_cells
+        wait = np.zeros(nc) if state is None else np.asarray(state, dtype=float)
+        serve = default_serving_links(snap)[:nc]
         links = serve[serve >= 0]
         if self.options.skip_empty_cells and snap.demand_bits is not None:
             links = links[snap.demand_bits[snap.link_cell[links]] > 0]
-        alpha = round_robin_frame(snap, links, offset=snap.index)
-        if self.cfg.user_plane.frame_slots > 0:
-            alpha = _fit(alpha, self.cfg.user_plane.frame_slots, snap, links)
+        n_fixed = self.cfg.user_plane.frame_slots
+        if n_fixed > 0:
+            alpha = round_robin_frame(snap, links, offset=snap.index, max_slots=n_fixed, wait=wait)
+            if alpha.shape[0] < n_fixed:  # every cell lit before the frame's end: start the cycle again
+                extra = round_robin_frame(snap, links, offset=snap.index + 1, wait=wait)
+                while alpha.shape[0] < n_fixed:
+                    alpha = np.concatenate([alpha, extra])
+                alpha = alpha[:n_fixed]
+        else:
+            alpha = round_robin_frame(snap, links, offset=snap.index, wait=wait)
+        lit = np.zeros(nc, dtype=bool)
+        lit[snap.link_cell[np.flatnonzero(alpha[:, : snap.n_target_links].any(axis=0))]] = True
         alpha = add_background(snap, alpha, offset=snap.index)
-        return Decision(scheme=self.name, alpha=alpha), state
-
-
-def _fit(alpha, n_slots, snap, links):
-    """A frame of exactly n_slots: cut (cells not yet lit wait for the next frame) or continue the
-    round robin from the start for the extra slots."""
-    if alpha.shape[0] >= n_slots:
-        return alpha[:n_slots]
-    out = [alpha]
-    while sum(a.shape[0] for a in out) < n_slots:
-        out.append(round_robin_frame(snap, links, offset=snap.index + len(out)))
-    return np.concatenate(out)[:n_slots]
+        return Decision(scheme=self.name, alpha=alpha), np.where(lit, 0.0, wait + 1.0)

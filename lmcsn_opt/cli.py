@@ -107,12 +107,16 @@ def cmd_run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     for old in ("kpis.csv", "kpis.md", "kpis.tex"):
         (out / old).unlink(missing_ok=True)
+    if (out / "figures").is_dir():
+        import shutil
+
+        shutil.rmtree(out / "figures")  # figures of an earlier run must not sit beside this one's manifest
     manifest = {"study_file": str(args.study), "study_sha256": study.sha256, "seed": first.study.seed,
                 "scenarios": names, "schemes": schemes, "snapshots_requested": n, "snapshots_done": {},
                 "package_version": __version__, "versions": store.versions(),
                 "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
     store.write_manifest(out, manifest)
-    rows, extras, files, timings = [], {}, [], {}
+    rows, extras, files, timings, results = [], {}, [], {}, []
     for name in names:
         cfg = study.scenario(name)
         res = runner.run_scenario(cfg, schemes, n[name], quiet=args.quiet)
@@ -122,13 +126,22 @@ def cmd_run(args) -> int:
             extras[(name, r.name)] = {"Unmet capacity, total over target cells": {"unit": "Mbit/s", **tot}}
             timings[f"{name}/{r.name}"] = r.timings
         timings[name] = res.timings
+        for cp in res.cp_runs:
+            timings[f"{name}/{cp.name}"] = {"control_plane_s": cp.time_s}
+        results.append(res)
         manifest["snapshots_done"][name] = n[name]
         try:
             files += report.write_figures(out, res)
         except ImportError:
             print("lmcsn: warning: matplotlib is not installed; figures skipped (pip install lmcsn-opt[plots])",
                   file=sys.stderr)
+        manifest["files"] = list(files)
         store.write_manifest(out, manifest)
+    try:
+        if any(r.cp_runs for r in results):
+            files += report.write_study_figures(out, results)
+    except ImportError:
+        pass
     files += report.write_tables(out, rows, extras)
     manifest.update(files=files, timings_s=timings, complete=True,
                     finished_utc=dt.datetime.now(dt.timezone.utc).isoformat())

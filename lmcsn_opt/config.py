@@ -171,6 +171,8 @@ class AccessSection:
     max_preamble_transmissions: int = _opt(10, "Maximum preamble transmissions (TS 38.331 preambleTransMax n10).",
                                            lo=1, hi=200)
     attachment: str = _opt("rsrp", "UE attachment rule.", choices=("rsrp",))
+    backoff_ms: float = _opt(20.0, "Maximum random backoff after a failed attempt (uniform in [0, this]; TS 38.321"
+                             " Table 7.2-1 backoff indicator 2 = 20 ms).", "ms", lo=0.0, hi=10000.0)
 
 
 @dataclass(frozen=True)
@@ -205,8 +207,9 @@ class KpiSection:
     peak_layers: int = _opt(1, "MIMO layers in the peak-rate formula (TS 38.306 section 4.1.2).", lo=1, hi=8)
     peak_modulation_order: int = _opt(6, "Modulation order Q_m of the peak rate (6 = 64QAM, 8 = 256QAM).",
                                       choices=(2, 4, 6, 8))
-    subcarrier_spacing_khz: float = _opt(15.0, "Numerology of the peak-rate formula and the slot timing.", "kHz",
-                                         choices=(15.0, 30.0, 60.0, 120.0))
+    subcarrier_spacing_khz: float = _opt(15.0, "Numerology of the peak-rate formula and of the SSB RSRP resource"
+                                         " element (FR1; slots of the simulation are time.slot_s).", "kHz",
+                                         choices=(15.0, 30.0, 60.0))
     peak_overhead: float = _opt(0.14, "Overhead OH of the peak rate (TS 38.306: 0.14 for FR1 DL).", lo=0.0, hi=0.9)
     harq_bler: float = _opt(0.1, "Residual first-transmission BLER that triggers one HARQ retransmission in the"
                             " user-plane latency.", lo=0.0, hi=0.99)
@@ -214,6 +217,24 @@ class KpiSection:
     ue_processing_ms: float = _opt(1.0, "UE processing per message.", "ms", lo=0.0)
     rrc_processing_ms: float = _opt(3.0, "RRC procedure processing at gNB and at UE for the control-plane latency.",
                                     "ms", lo=0.0)
+
+
+@dataclass(frozen=True)
+class MobilitySection:
+    handover_time_limit_s: float = _opt(1.0, "Time from the start of a handover (snapshot start for nearest, the"
+                                        " source's loss of SSB for ssb_plan_nearest) within which the UE must"
+                                        " complete random access on the target; later is a failure (T310-like).",
+                                        "s", lo=0.0, lo_open=True, hi=100.0)
+    a4_threshold_db: float = _opt(-6.0, "Event A4: neighbour SSB-SINR above this (TS 38.331 a4-Threshold).", "dB",
+                                  lo=-50.0, hi=50.0)
+    a4_hysteresis_db: float = _opt(1.0, "Hysteresis of event A4 (TS 38.331 hysteresis).", "dB", lo=0.0, hi=30.0)
+    a4_time_to_trigger_ms: float = _opt(40.0, "Time to trigger of event A4 (TS 38.331 timeToTrigger ms40).", "ms",
+                                        lo=0.0, hi=10000.0)
+    t1_window_s: float = _opt(10.0, "Duration of condition T1 before the source stops providing SSB (TS 38.331"
+                              " condEventT1 duration): the window in which prepared UEs may execute.", "s",
+                              lo=0.0, hi=1000.0)
+    rlf_sinr_db: float = _opt(-8.0, "Radio link failure: serving SSB-SINR below this (Qout) for"
+                              " handover_time_limit_s.", "dB", lo=-50.0, hi=50.0)
 
 
 def _user_plane_schemes() -> tuple[str, ...]:
@@ -247,6 +268,7 @@ SECTIONS: dict[str, type] = {
     "schemes": SchemesSection,
     "user_plane": UserPlaneSection,
     "kpi": KpiSection,
+    "mobility": MobilitySection,
 }
 
 
@@ -268,6 +290,7 @@ class Config:
     schemes: SchemesSection = field(default_factory=SchemesSection)
     user_plane: UserPlaneSection = field(default_factory=UserPlaneSection)
     kpi: KpiSection = field(default_factory=KpiSection)
+    mobility: MobilitySection = field(default_factory=MobilitySection)
     scheme_options: dict = field(default_factory=dict)  # scheme name -> its options dataclass
 
     @property

@@ -160,6 +160,9 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
                                             up.pf_time_constant_slots)
     served[act] = a_served / scale
     active_slots[act] = a_active
+    idle = np.ones(n_ue, dtype=bool)
+    idle[act] = False
+    avg[idle] *= (1.0 - 1.0 / up.pf_time_constant_slots) ** n_win  # every UE's average decays every slot
     avg[act] = a_avg
     req_cell = np.bincount(ues.cell, weights=np.where(np.isinf(required_bits), 0.0, required_bits),
                            minlength=snap.scene.n_cells)

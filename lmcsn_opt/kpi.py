@@ -31,6 +31,7 @@ class SnapshotRecord:
     hop_wait_slots: np.ndarray  # [cell] mean wait for the cell's next lit slot (nan: unlit)
 
 
+CP_KPI_IDS = ("access_success_probability", "access_capacity", "mobility_interruption_time", "handover_failure_rate")
 KPI_IDS = ("n_asset_coverage", "area_traffic_capacity", "service_availability", "peak_data_rate",
            "user_experienced_data_rate", "unmet_capacity", "energy_efficiency", "user_plane_latency",
            "control_plane_latency")
@@ -38,7 +39,46 @@ UNITS = {
     "n_asset_coverage": "satellites", "area_traffic_capacity": "kbit/s/km^2", "service_availability": "ratio",
     "peak_data_rate": "Mbit/s", "user_experienced_data_rate": "Mbit/s", "unmet_capacity": "Mbit/s",
     "energy_efficiency": "bit/J", "user_plane_latency": "ms", "control_plane_latency": "ms",
+    "access_success_probability": "ratio", "access_capacity": "UEs/cell/snapshot", "mobility_interruption_time": "ms",
+    "handover_failure_rate": "ratio",
 }
+
+
+def access_success_probability(cp_recs) -> np.ndarray:
+    """Completed over started random-access procedures (initial and handover) per cell; samples over
+    cells x snapshots with at least one procedure."""
+    out = []
+    for r in cp_recs:
+        on = r.ra_attempts > 0
+        out.append(r.ra_success[on] / r.ra_attempts[on])
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def access_capacity(cp_recs) -> np.ndarray:
+    """Successfully accessed UEs (initial and handover) per service cell per snapshot; samples over
+    cells x snapshots."""
+    return np.concatenate([r.ra_success for r in cp_recs]) if cp_recs else np.zeros(0)
+
+
+def mobility_interruption_time(cp_recs) -> np.ndarray:
+    """Time without user-plane data of every successful handover, from the break with the source to
+    random-access completion on the target, ms; samples over handovers."""
+    return np.concatenate([r.interruption_s for r in cp_recs]) * 1e3 if cp_recs else np.zeros(0)
+
+
+def handover_failure_rate(cp_recs) -> np.ndarray:
+    """Failed over all handovers per cell; samples over cells x snapshots with at least one handover."""
+    out = []
+    for r in cp_recs:
+        on = r.ho_total > 0
+        out.append(r.ho_failed[on] / r.ho_total[on])
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def cp_samples(kpi_id: str, cp_recs) -> np.ndarray:
+    return {"access_success_probability": access_success_probability, "access_capacity": access_capacity,
+            "mobility_interruption_time": mobility_interruption_time,
+            "handover_failure_rate": handover_failure_rate}[kpi_id](cp_recs)
 
 
 def _cat(recs, name):

@@ -17,7 +17,9 @@ KPI_LABELS = {
     "service_availability": "Service availability", "peak_data_rate": "Peak data rate",
     "user_experienced_data_rate": "User experienced data rate", "unmet_capacity": "Unmet capacity per cell",
     "energy_efficiency": "Energy efficiency", "user_plane_latency": "User-plane latency",
-    "control_plane_latency": "Control-plane latency",
+    "control_plane_latency": "Control-plane latency", "access_success_probability": "Access success probability",
+    "access_capacity": "Access capacity", "mobility_interruption_time": "Mobility interruption time",
+    "handover_failure_rate": "Handover failure rate",
 }
 
 
@@ -112,6 +114,26 @@ def _cell_polys(scene):
     return [cellmod.boundary_deg(c)[:, ::-1] for c in scene.cells]  # (lon, lat)
 
 
+def write_study_figures(out: Path, results) -> list[str]:
+    """Figures across the scenarios of a run: CDF of access capacity per cell for every control-plane
+    scheme and every UE density (scenario)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for res in results:
+        for cp in res.cp_runs:
+            x = np.sort(kpi.access_capacity(cp.records))
+            if x.size:
+                ax.plot(x, np.arange(1, x.size + 1) / x.size, label=f"{res.cfg.scenario} / {cp.name}")
+    ax.set_xlabel("successfully accessed UEs per cell per snapshot")
+    ax.set_ylabel("CDF")
+    ax.set_title("access capacity")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    _save(fig, out / "figures" / "cdf_access_capacity.png")
+    plt.close(fig)
+    return ["figures/cdf_access_capacity.png"]
+
+
 def sampled_cells(scene, n: int = 10) -> np.ndarray:
     """Cells for the required-vs-offered figure: up to half hotspots, the rest random (seeded)."""
     rng = seeds.rng_for(scene.cfg.study.seed, seeds.SCENE, seeds.FIGURE_CELLS)
@@ -145,6 +167,53 @@ def write_figures(out: Path, result) -> list[str]:
     plt.close(fig)
     written.append(f"figures/cdf_ue_rate_{scen}.png")
     polys = _cell_polys(result.scene)
+
+    def cell_map(vals, label, fname):
+        fig, ax = plt.subplots(figsize=(6.5, 5.5))
+        pc = PolyCollection(polys, array=np.asarray(vals, dtype=float), cmap="viridis", edgecolors="none")
+        ax.add_collection(pc)
+        ax.autoscale_view()
+        ax.set_aspect(1 / np.cos(np.deg2rad(np.mean(result.scene.cell_lat_deg))))
+        ax.set_xlabel("longitude (deg)")
+        ax.set_ylabel("latitude (deg)")
+        ax.set_title(f"{scen}: {label}", fontsize=10)
+        fig.colorbar(pc, ax=ax, label=label)
+        _save(fig, out / fname)
+        plt.close(fig)
+        written.append(fname)
+
+    def cdf(curves, xlabel, title, fname, log=False):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for name, x in curves:
+            x = np.sort(np.asarray(x, dtype=float)[np.isfinite(x)])
+            if x.size:
+                ax.plot(x, np.arange(1, x.size + 1) / x.size, label=name)
+        if log:
+            ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("CDF")
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        _save(fig, out / fname)
+        plt.close(fig)
+        written.append(fname)
+
+    for cp in result.cp_runs:
+        att = np.sum([r.ra_attempts for r in cp.records], axis=0)
+        ok = np.sum([r.ra_success for r in cp.records], axis=0)
+        tot = np.sum([r.ho_total for r in cp.records], axis=0)
+        bad = np.sum([r.ho_failed for r in cp.records], axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            if cp.name == "nearest":
+                cell_map(ok / att, f"{cp.name}: access success probability", f"figures/map_access_success_{scen}_{cp.name}.png")
+            if cp.name == "ssb_plan_nearest":
+                cell_map(bad / tot, f"{cp.name}: handover failure rate", f"figures/map_handover_failure_{scen}_{cp.name}.png")
+    if result.cp_runs:
+        cdf([(cp.name, kpi.access_capacity(cp.records)) for cp in result.cp_runs], "successfully accessed UEs per cell per snapshot",
+            f"{scen}: access capacity", f"figures/cdf_access_capacity_{scen}.png")
+        cdf([(cp.name, kpi.mobility_interruption_time(cp.records)) for cp in result.cp_runs], "mobility interruption time (ms)",
+            f"{scen}: mobility interruption time", f"figures/cdf_interruption_{scen}.png")
     for run in result.runs:
         avail = np.mean([r.lit_share for r in run.records], axis=0)
         unmet = np.mean([np.where(np.isinf(r.cell_required_bps), np.nan,

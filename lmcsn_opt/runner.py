@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import evaluate, kpi, orbits, scheme, snapshot, traffic
+from . import evaluate, kpi, mobility, orbits, scheme, snapshot, traffic
 from .constants import SPEED_OF_LIGHT_MPS
 
 
@@ -78,22 +78,34 @@ def record_of(snap, res: evaluate.EvalResult) -> kpi.SnapshotRecord:
 
 
 @dataclass
+class CpRun:
+    name: str
+    state: object = None
+    records: list = field(default_factory=list)
+    time_s: float = 0.0
+
+
+@dataclass
 class ScenarioResult:
     cfg: object
     scene: object
     ues: object
     runs: list  # [SchemeRun]
     timings: dict
+    cp_runs: list = field(default_factory=list)  # [CpRun]
 
 
-def run_scenario(cfg, scheme_names, n_snapshots: int, quiet: bool = False) -> ScenarioResult:
-    """Simulate one scenario for every scheme over the first n_snapshots snapshots."""
+def run_scenario(cfg, scheme_names, n_snapshots: int, quiet: bool = False, cp_names=None) -> ScenarioResult:
+    """Simulate one scenario for every user-plane scheme and every control-plane scheme
+    (default: the study's schemes.control_plane) over the first n_snapshots snapshots."""
     t0 = time.perf_counter()
     scene = snapshot.build_scene(cfg)
     ues = traffic.drop_ues(scene)
     eph = orbits.ephemeris_from_config(cfg, n_snapshots)
     timings = {"setup_s": time.perf_counter() - t0, "snapshot_s": 0.0, "traffic_s": 0.0}
-    runs = [SchemeRun(n, scheme.make(n, cfg), traffic=traffic.initial_state(ues)) for n in scheme_names]
+    t_first = float(eph.times_s[0]) if eph.times_s.size else 0.0
+    runs = [SchemeRun(n, scheme.make(n, cfg), traffic=traffic.initial_state(ues, cfg, t_first)) for n in scheme_names]
+    cp_runs = [CpRun(n, mobility.CpState()) for n in (cfg.schemes.control_plane if cp_names is None else cp_names)]
     prog = Progress(n_snapshots, f"{cfg.scenario}", quiet)
     for k in range(n_snapshots):
         t = time.perf_counter()
@@ -115,9 +127,14 @@ def run_scenario(cfg, scheme_names, n_snapshots: int, quiet: bool = False) -> Sc
             run.pf_avg = res.pf_avg_bps
             run.traffic = traffic.after_service(run.traffic, req, res.served_bits)
             run.records.append(record_of(s, res))
+        for cp in cp_runs:
+            t = time.perf_counter()
+            rec, cp.state = mobility.step(cp.name, snap, ues, cp.state, cfg)
+            cp.records.append(rec)
+            cp.time_s += time.perf_counter() - t
         prog.step()
     timings["total_s"] = time.perf_counter() - t0
-    return ScenarioResult(cfg, scene, ues, runs, timings)
+    return ScenarioResult(cfg, scene, ues, runs, timings, cp_runs)
 
 
 def kpi_rows(result: ScenarioResult) -> list[dict]:
@@ -128,4 +145,8 @@ def kpi_rows(result: ScenarioResult) -> list[dict]:
         for k in kpi.KPI_IDS:
             s = kpi.summarise(kpi.samples(k, run.records, result.cfg, area))
             rows.append({"scenario": result.cfg.scenario, "scheme": run.name, "kpi": k, "unit": kpi.UNITS[k], **s})
+    for cp in result.cp_runs:
+        for k in kpi.CP_KPI_IDS:
+            s = kpi.summarise(kpi.cp_samples(k, cp.records))
+            rows.append({"scenario": result.cfg.scenario, "scheme": cp.name, "kpi": k, "unit": kpi.UNITS[k], **s})
     return rows

@@ -182,6 +182,8 @@ class Snapshot:
     n_asset: np.ndarray  # [cell] satellites with SSB SNR above the threshold
     n_target_links: int  # links [0, n_target_links) aim at target cells, the rest at margin cells
     rx_snr: sp.csr_matrix  # [link, cell] received power / noise at each visible target cell centre if lit
+    sat_pos_m: np.ndarray | None = None  # [interf, 3] ECEF positions of the interfering satellites
+    sat_axes: np.ndarray | None = None  # [interf, 3, 3] their array axes (x, y, z) in ECEF
     demand_bits: np.ndarray | None = None  # [cell] required bits in this snapshot (set by the runner)
 
     def __post_init__(self):
@@ -374,7 +376,7 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
         link_row=link_row, link_cell=link_cell, link_u0=link_u0.astype(FLOAT), link_v0=link_v0.astype(FLOAT),
         link_power_w=power, link_snr_lin=link_snr, gain_lin=gain, point_snr_lin=point_snr.astype(FLOAT),
         ssb_snr_lin=ssb, n_asset=n_asset_coverage(ssb, cfg.cells.n_asset_threshold_db), n_target_links=n_t,
-        rx_snr=rx,
+        rx_snr=rx, sat_pos_m=r_m, sat_axes=axes,
     )
 
 

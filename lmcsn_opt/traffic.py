@@ -93,8 +93,36 @@ class TrafficState:
     s_rate_bps: np.ndarray  # [session] bits per second falling due while it runs
 
 
-def initial_state(ues: Ues) -> TrafficState:
-    return TrafficState(np.zeros(ues.n), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+def initial_state(ues: Ues, cfg=None, t0_s: float = 0.0) -> TrafficState:
+    """Traffic at the first snapshot. With a study config (Poisson sessions), the sessions in progress
+    at t0 are drawn from the stationary state of the M/G/infinity session process, so the study
+    starts in steady state instead of empty: per UE N ~ Poisson(lambda E[D]) sessions; each has a
+    length-biased duration D ~ Gamma(2, E[D]) (exponential D) of which a uniform share has elapsed;
+    the rest of its packet falls due at payload / D. Nothing is backlogged at t0."""
+    empty = TrafficState(np.zeros(ues.n), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+    if cfg is None or cfg.traffic.model != "poisson_sessions":
+        return empty
+    t = cfg.traffic
+    rng = seeds.rng_for(cfg.study.seed, seeds.SCENE, seeds.TRAFFIC_WARMUP)
+    n = rng.poisson(t.session_mean_duration_s / t.session_interarrival_s, ues.n)
+    ue = np.repeat(np.arange(ues.n), n)
+    dur = rng.gamma(2.0, t.session_mean_duration_s, ue.size)
+    left = (1.0 - rng.random(ue.size)) * dur
+    return TrafficState(np.zeros(ues.n), ue, t0_s + left, t.packet_size_mbyte * 8e6 / dur)
+
+
+def new_sessions(cfg, n_ue: int, index: int, t0_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sessions arriving in snapshot ``index`` (starting at t0_s): UE, start time, duration; Poisson
+    arrivals per UE of rate 1/session_interarrival_s, durations Exp(session_mean_duration_s); drawn
+    from the (seed, snapshot, TRAFFIC) generator, so the user and control planes see the same sessions."""
+    t = cfg.traffic
+    T = cfg.time.snapshot_s
+    rng = seeds.rng_for(cfg.study.seed, index, seeds.TRAFFIC)
+    n_new = rng.poisson(T / t.session_interarrival_s, n_ue)
+    ue = np.repeat(np.arange(n_ue), n_new)
+    start = t0_s + rng.random(ue.size) * T
+    dur = rng.exponential(t.session_mean_duration_s, ue.size)
+    return ue, start, dur
 
 
 def required_bits(cfg, ues: Ues, state: TrafficState, index: int, t0_s: float) -> tuple[np.ndarray, TrafficState]:
@@ -105,12 +133,7 @@ def required_bits(cfg, ues: Ues, state: TrafficState, index: int, t0_s: float) -
     T = cfg.time.snapshot_s
     if t.model == "full_buffer":
         return np.full(ues.n, FULL_BUFFER_BITS), state
-    rng = seeds.rng_for(cfg.study.seed, index, seeds.TRAFFIC)
-    lam = 1.0 / t.session_interarrival_s
-    n_new = rng.poisson(lam * T, ues.n)
-    ue = np.repeat(np.arange(ues.n), n_new)
-    start = t0_s + rng.random(ue.size) * T
-    dur = rng.exponential(t.session_mean_duration_s, ue.size)
+    ue, start, dur = new_sessions(cfg, ues.n, index, t0_s)
     payload_bits = t.packet_size_mbyte * 8e6
     s_ue = np.concatenate([state.s_ue, ue])
     s_start = np.concatenate([np.full(state.s_ue.size, t0_s), start])

@@ -264,3 +264,34 @@ def test_scheme_config_errors():
     assert e.value.key == "scheme_options.nope"
     cfg = config.parse_study("[scheme_options.greedy]\npriority = \"unmet_slots\"\n").scenario()
     assert scheme.make("greedy", cfg).options.priority == "unmet_slots"
+
+
+def test_short_frame_round_robin_does_not_starve_cells(paper):
+    # frame_slots shorter than the natural RR frame: cells left dark go first in the next snapshot,
+    # so over three snapshots every cell is lit
+    cfg, scene, snap, ues = paper
+    short = dataclasses.replace(cfg, user_plane=dataclasses.replace(cfg.user_plane, frame_slots=3))
+    rr = scheme.make("round_robin", short)
+    state, lit = None, np.zeros(scene.n_cells, dtype=bool)
+    for _ in range(3):
+        dec, state = rr.decide(snap, state)
+        assert dec.n_slots == 3
+        check_frame(snap, dec.alpha)
+        lit[snap.link_cell[np.flatnonzero(dec.alpha[:, : snap.n_target_links].any(axis=0))]] = True
+    serve = default_serving_links(snap)[: scene.n_cells]
+    assert lit[serve >= 0].all()
+
+
+def test_traffic_starts_in_steady_state(paper):
+    # stationary M/G/inf start: the bits falling due in the first snapshot match the long-run mean
+    # lambda * payload * T per UE = 4e6 / 300 * 10 = 133 kbit (3 % tolerance; ~24k sessions involved)
+    cfg, scene, snap, ues = paper
+    st0 = traffic.initial_state(ues, cfg, 0.0)
+    req, _ = traffic.required_bits(cfg, ues, st0, 0, 0.0)
+    assert req.sum() / ues.n == pytest.approx(4e6 / 300 * 10, rel=0.03)
+    # the greedy scheme under full buffer still spreads its beams over all cells across the frame
+    fb = dataclasses.replace(cfg, traffic=dataclasses.replace(cfg.traffic, model="full_buffer"))
+    dec, _ = scheme.make("greedy", fb).decide(snap.with_demand(np.full(scene.n_cells, np.inf)), None)
+    lit = np.zeros(scene.n_cells, dtype=bool)
+    lit[snap.link_cell[np.flatnonzero(dec.alpha[:, : snap.n_target_links].any(axis=0))]] = True
+    assert lit.mean() > 0.9
