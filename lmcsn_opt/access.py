@@ -8,7 +8,7 @@ occasion collide: all of them fail (no capture), which they learn at contention 
 time); each then backs off uniformly in [0, backoff] (TS 38.321 section 5.1.4/5.1.5, backoff
 indicator) and retries in the first occasion after that, up to ``max_preamble_transmissions``
 (TS 38.331 preambleTransMax, n10 here). A procedure fails when its attempts are exhausted or when its
-next occasion lies past its deadline (handover time limit).
+next attempt could not complete before its deadline (handover time limit).
 
 Message timeline of an attempt in occasion t_o with round-trip time RTT (twice the one-way delay of
 the geometry): Msg1 (1 slot) -> RAR (gNB processing, 1 slot, RTT) -> Msg3 (UE processing, 1 slot) ->

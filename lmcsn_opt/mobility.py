@@ -63,14 +63,15 @@ def ssb_plan(snap, n_providers: int) -> SsbPlan:
     sc = snap.scene
     nb = sc.bcells.size
     el = bcell_elevation(snap)
-    order = np.argsort(-el, axis=0)[:n_providers]  # [n_providers, bcell]
+    k_eff = min(n_providers, el.shape[0])  # fewer visible satellites than providers wanted
+    order = np.argsort(-el, axis=0)[:k_eff]  # [k_eff, bcell]
     ok = el[order, np.arange(nb)[None, :]] >= sc.mask_rad
     providers = -np.ones((nb, 2), dtype=np.int64)
-    providers[:, :n_providers] = np.where(ok, order, -1).T
+    providers[:, :k_eff] = np.where(ok, order, -1).T
     B = sc.cfg.broadcast_beams.beams_per_satellite
     slot_of = -np.ones((nb, 2), dtype=np.int64)
     load: dict[tuple[int, int], int] = {}
-    for role in range(n_providers):
+    for role in range(k_eff):
         for b in np.flatnonzero(providers[:, role] >= 0):
             r = int(providers[b, role])
             avoid = slot_of[b, 0] if role == 1 else -1
@@ -110,8 +111,29 @@ def ssb_plan(snap, n_providers: int) -> SsbPlan:
     return SsbPlan(beam_row, beam_bcell, beam_slot, providers, sinr, rsrp, n_slots)
 
 
+def _ids(sat_id: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Satellite ids of rows (-1 stays -1), safe when there is no satellite at all."""
+    rows = np.asarray(rows)
+    out = np.full(rows.shape, -1, dtype=np.int64)
+    m = rows >= 0
+    out[m] = sat_id[rows[m]]
+    return out
+
+
+def rsrp_dbm(snap) -> np.ndarray:
+    """RSRP (dBm per resource element) at every target cell centre from every interfering satellite if
+    its SSB beam were on the cell's broadcast cell (Snapshot.ssb_snr_lin times the noise, spread over
+    the W / SCS resource elements; -inf where not visible). [interf, cell]."""
+    sc = snap.scene
+    n_re = sc.bandwidth_hz / (sc.cfg.kpi.subcarrier_spacing_khz * 1e3)
+    with np.errstate(divide="ignore"):
+        return 10 * np.log10(snap.ssb_snr_lin.astype(float) * sc.noise_w / n_re) + 30.0
+
+
 def nearest_rows(snap) -> np.ndarray:
     """Highest-elevation visible satellite row of every service cell (-1: none). [cell]."""
+    if snap.sat_interf.size == 0:
+        return -np.ones(snap.scene.n_cells, dtype=np.int64)
     el = np.where(snap.visible, snap.elevation_rad, -np.inf)
     best = np.argmax(el, axis=0)
     best[~snap.visible.any(axis=0)] = -1
@@ -151,6 +173,7 @@ class CpRecord:
     ho_total: np.ndarray  # [cell] handovers
     ho_failed: np.ndarray  # [cell]
     interruption_s: np.ndarray  # [successful handover] interruption times
+    ho_exec_s: np.ndarray  # [successful handover] execution start (break with the source)
     access_latency_s: np.ndarray  # [successful initial access] latency
 
 
@@ -164,18 +187,18 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
     n_prov = 1 if scheme == "nearest" else 2
     plan = ssb_plan(snap, n_prov)
     sat_id = snap.sat_interf
-    prov_ids = np.where(plan.providers >= 0, sat_id[np.maximum(plan.providers, 0)], -1)  # [bcell, 2]
+    prov_ids = _ids(sat_id, plan.providers)  # [bcell, 2]
     cell_prov = prov_ids[sc.cell_bcell]  # [cell, 2] satellite ids
     if scheme == "nearest":
         nr = nearest_rows(snap)
-        serving = np.where(nr >= 0, sat_id[np.maximum(nr, 0)], -1)
+        serving = _ids(sat_id, nr)
     else:
         rsrp = plan.rsrp_dbm[:]
         if state.plan_prev is not None:
             # prefer a target that already provided the cell's SSB in the previous snapshot (the UE has
             # measured it: A4 can hold before the source stops), then the best RSRP
             pp = state.plan_prev.providers
-            prev_ids = np.where(pp >= 0, state.sat_prev[np.maximum(pp, 0)], -1)[sc.cell_bcell]  # [cell, 2]
+            prev_ids = _ids(state.sat_prev, pp)[sc.cell_bcell]  # [cell, 2]
             known = (cell_prov[:, :, None] == prev_ids[:, None, :]).any(axis=2) & (cell_prov >= 0)
             rsrp = np.where(known, rsrp + 1000.0, rsrp)
         best_role = np.argmax(rsrp, axis=1)
@@ -188,7 +211,9 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
     # one-way delay from each cell to its serving satellite
     row_of = {int(s): i for i, s in enumerate(sat_id)}
     srow = np.array([row_of.get(int(s), -1) for s in serving])
-    d = np.where(srow >= 0, snap.slant_m[np.maximum(srow, 0), np.arange(nc)].astype(float), np.nan) / SPEED_OF_LIGHT_MPS
+    d = np.full(nc, np.nan)
+    on = srow >= 0
+    d[on] = snap.slant_m[srow[on], np.flatnonzero(on)].astype(float) / SPEED_OF_LIGHT_MPS
     # sessions: connected UEs at t_k, new sessions in the snapshot
     sess = state.sessions or traffic.initial_state(ues, cfg, t_k)
     connected = np.zeros(ues.n, dtype=bool)
@@ -206,8 +231,14 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
     ho_tot = np.zeros(nc)
     ho_fail = np.zeros(nc)
     interruption = np.zeros(0)
+    exec_s = np.zeros(0)
     # --- handovers
     if state.serving_sat is not None:
+        # a cell whose source is gone with no satellite to take over: every connected UE fails
+        lost = (state.serving_sat >= 0) & (serving < 0)
+        c_lost = ues.cell[connected & lost[ues.cell]]
+        np.add.at(ho_tot, c_lost, 1)
+        np.add.at(ho_fail, c_lost, 1)
         ho_cell = (serving != state.serving_sat) & (state.serving_sat >= 0) & (serving >= 0)
         ues_ho = np.flatnonzero(connected & ho_cell[ues.cell])
         if ues_ho.size:
@@ -222,7 +253,7 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
                 # A4 measured on the target's SSB in the previous snapshot (before the source's loss)
                 prev = state.plan_prev
                 tgt = serving[c]
-                prev_prov = np.where(prev.providers >= 0, state.sat_prev[np.maximum(prev.providers, 0)], -1)
+                prev_prov = _ids(state.sat_prev, prev.providers)
                 pc = prev_prov[sc.cell_bcell[c]]  # [ue, 2]
                 role = np.argmax(pc == tgt[:, None], axis=1)
                 was = (pc == tgt[:, None]).any(axis=1)
@@ -241,6 +272,7 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
             np.add.at(ra_att, c[prepared], 1)
             np.add.at(ra_ok, c[ok], 1)
             interruption = (res.done_s - start)[ok]
+            exec_s = start[ok]
     # --- initial access of sessions arriving to idle UEs (first new session per idle UE)
     first = np.r_[True, s_ue[1:] != s_ue[:-1]] if s_ue.size else np.zeros(0, dtype=bool)
     idle = first & ~connected[s_ue] if s_ue.size else first
@@ -255,5 +287,5 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
         np.add.at(ra_ok, c[has_sat][res.success], 1)
         lat = res.latency_s[res.success]
     rec = CpRecord(index=k, ra_attempts=ra_att, ra_success=ra_ok, ho_total=ho_tot, ho_failed=ho_fail,
-                   interruption_s=interruption, access_latency_s=lat)
+                   interruption_s=interruption, ho_exec_s=exec_s, access_latency_s=lat)
     return rec, CpState(serving_sat=serving, plan_prev=plan, sat_prev=sat_id.copy(), sessions=new_state_sess)
