@@ -44,7 +44,8 @@ def main():
     n = args.snapshots
     tm, rr = res.timings, res.runs[0].timings
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    lines += [f"Full reference study, scenario ue100 (238,900 UEs), round robin + PF, {n} snapshots:"
+    lines += [f"Full reference study, scenario ue100 (238,900 UEs), round robin + PF and the two control-plane"
+              f" schemes, {n} snapshots:"
               f" **{total / 60:.1f} min** ({total / n:.2f} s per snapshot), peak RSS {rss:.2f} GiB.", "",
               "| stage | total (s) | per snapshot (s) |", "|---|---|---|",
               f"| setup (cells, UE drop, propagation) | {tm['setup_s']:.1f} | - |",
@@ -52,7 +53,14 @@ def main():
               f"| traffic (sessions, backlog) | {tm['traffic_s']:.1f} | {tm['traffic_s'] / n:.3f} |",
               f"| decide (round robin) | {rr['decide_s']:.1f} | {rr['decide_s'] / n:.3f} |",
               f"| evaluate (SINR, PF) | {rr['evaluate_s']:.1f} | {rr['evaluate_s'] / n:.3f} |",
-              f"| KPI | {t_kpi:.1f} | {t_kpi / n:.4f} |", ""]
+              f"| KPI | {t_kpi:.1f} | {t_kpi / n:.4f} |"]
+    cp_total = 0.0
+    for cp in res.cp_runs:
+        lines.append(f"| control plane: {cp.name} (SSB plan, access, handover) | {cp.time_s:.1f} | {cp.time_s / n:.3f} |")
+        cp_total += cp.time_s
+    up_total = tm["snapshot_s"] + tm["traffic_s"] + rr["decide_s"] + rr["evaluate_s"]
+    lines += ["", f"Control plane (both schemes, hotspot UEs included) adds {cp_total:.0f} s to the user plane's"
+              f" {up_total:.0f} s ({cp_total / up_total:.0%}); target: less than the user-plane run's own time.", ""]
     # growth with snapshots: cost per snapshot is flat (no state grows except the backlog)
     lines += ["Growth with cells (30 snapshots, round robin; sub-area 30-40 N, 95-105 E vs the full area):", "",
               "| area | service cells | UEs | per snapshot (s) |", "|---|---|---|---|"]

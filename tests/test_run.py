@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lmcsn_opt.kpi import KPI_IDS
+from lmcsn_opt.kpi import CP_KPI_IDS, KPI_IDS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,13 +42,22 @@ def test_every_kpi_row_present_and_finite(two_runs):
             assert np.all(np.isfinite(vals)), r
             assert vals[0] <= vals[1] <= vals[2]
             assert int(r["n"]) > 0
+    for sch in ("nearest", "ssb_plan_nearest"):  # control-plane schemes of the study
+        got = [r for r in rows if r["scheme"] == sch]
+        assert [r["kpi"] for r in got] == list(CP_KPI_IDS)
+        for r in got:
+            assert np.all(np.isfinite([float(r[k]) for k in ("p5", "p50", "p95", "mean")])), r
+            assert int(r["n"]) > 0
     m = json.loads((a / "manifest.json").read_text())
     assert m["complete"] is True and m["snapshots_done"] == {"ue100": 3}
     assert len(m["study_sha256"]) == 64 and m["seed"] == 20241212
     assert m["versions"]["numpy"] and m["versions"]["cvxpy"]
     for f in ("kpis.md", "kpis.tex", "figures/cdf_ue_rate_ue100.png",
               "figures/map_service_availability_ue100_round_robin.png",
-              "figures/map_unmet_capacity_ue100_greedy.png", "figures/required_vs_offered_ue100_round_robin.png"):
+              "figures/map_unmet_capacity_ue100_greedy.png", "figures/required_vs_offered_ue100_round_robin.png",
+              "figures/cdf_access_capacity.png", "figures/cdf_access_capacity_ue100.png",
+              "figures/cdf_interruption_ue100.png", "figures/map_access_success_ue100_nearest.png",
+              "figures/map_handover_failure_ue100_ssb_plan_nearest.png"):
         assert (a / f).stat().st_size > 0, f
     tex = (a / "kpis.tex").read_text()
     assert r"\toprule" in tex and r"\bottomrule" in tex and "5\\%" in tex
