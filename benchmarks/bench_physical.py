@@ -23,6 +23,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from lmcsn_opt import config, orbits, snapshot  # noqa: E402
 from lmcsn_opt._memory import keep_freed_memory  # noqa: E402
@@ -101,12 +102,9 @@ def main():
     text = "\n".join(lines)
     print(text)
     if args.write:
-        p = ROOT / "docs" / "PERFORMANCE.md"
-        doc = p.read_text()
-        a, b = "<!-- BEGIN bench_physical -->", "<!-- END bench_physical -->"
-        i, j = doc.index(a) + len(a), doc.index(b)
-        p.write_text(doc[:i] + "\n" + text + "\n" + doc[j:])
+        from _perfdoc import write_block
 
+        write_block(ROOT, "bench_physical", text)
 
 if __name__ == "__main__":
     main()

@@ -5,6 +5,7 @@ import pytest
 
 from lmcsn_opt import access, config, kpi, mobility, orbits, snapshot, traffic
 from lmcsn_opt.geometry import geodetic_to_ecef
+from toys import EQUATOR_TOY
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
@@ -54,22 +55,7 @@ def test_a4_and_t1_conditions():
     assert t.tolist() == pytest.approx([100.0, 95.04, 90.05])
 
 
-TOY = """
-[radio]
-element_pattern = "isotropic"
-shadow_fading = "none"
-atmospheric_model = "none"
-[broadcast_beams]
-h3_resolution = 4
-[area]
-lat_min_deg = -0.3
-lat_max_deg = 0.3
-lon_min_deg = -0.3
-lon_max_deg = 0.3
-interference_margin_km = 0.0
-[cells]
-n_hotspots = 0
-sample_resolution_offset = 0
+TOY = EQUATOR_TOY + """
 [traffic]
 ue_per_cell = 400
 [access]

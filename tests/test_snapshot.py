@@ -8,26 +8,9 @@ import pytest
 from lmcsn_opt import config, orbits, snapshot
 from lmcsn_opt.constants import BOLTZMANN_DBW_PER_K_HZ, EARTH_EQUATORIAL_RADIUS_M
 from lmcsn_opt.geometry import geodetic_to_ecef
+from toys import EQUATOR_TOY
 
-TOY = """
-[radio]
-element_pattern = "isotropic"
-shadow_fading = "none"
-atmospheric_model = "none"
-[service_beams]
-h3_resolution = 4
-[broadcast_beams]
-h3_resolution = 4
-[area]
-lat_min_deg = -0.3
-lat_max_deg = 0.3
-lon_min_deg = -0.3
-lon_max_deg = 0.3
-interference_margin_km = 0.0
-[cells]
-n_hotspots = 0
-sample_resolution_offset = 0
-"""
+TOY = EQUATOR_TOY
 TOY_LONS = np.array([0.0, 5.0, -5.0, 10.0, -10.0, 15.0, -15.0, 20.0])
 
 

@@ -1,0 +1,23 @@
+"""Hand-checkable toy studies shared by the tests."""
+
+# a few res-4 cells within 0.3 deg of (0 N, 0 E): isotropic elements, no shadow fading, no gaseous
+# absorption, broadcast cells = service cells, no margin ring, no hotspots, one sample point per cell
+EQUATOR_TOY = """
+[radio]
+element_pattern = "isotropic"
+shadow_fading = "none"
+atmospheric_model = "none"
+[service_beams]
+h3_resolution = 4
+[broadcast_beams]
+h3_resolution = 4
+[area]
+lat_min_deg = -0.3
+lat_max_deg = 0.3
+lon_min_deg = -0.3
+lon_max_deg = 0.3
+interference_margin_km = 0.0
+[cells]
+n_hotspots = 0
+sample_resolution_offset = 0
+"""
