@@ -1,1 +1,3 @@
-"""Convex and relaxed scheduling programs (cvxpy); each one a Scheme. Populated by the formulations issue."""
+"""Convex and relaxed scheduling programs (cvxpy), each one a registered Scheme."""
+
+from . import illumination  # noqa: F401  (illumination_lp, illumination_lp_maxmin, illumination_lp_pf)

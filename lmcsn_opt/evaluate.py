@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 FLOAT = np.float32
+PF_AVG_FLOOR_BPS = 1e-3  # PF averages of long-idle UEs decay towards 0; the floor keeps r / R finite
 
 
 def spectral_efficiency(sinr_lin, cfg) -> np.ndarray:
@@ -163,6 +164,7 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
     idle = np.ones(n_ue, dtype=bool)
     idle[act] = False
     avg[idle] *= (1.0 - 1.0 / up.pf_time_constant_slots) ** n_win  # every UE's average decays every slot
+    np.maximum(avg, PF_AVG_FLOOR_BPS, out=avg)
     avg[act] = a_avg
     req_cell = np.bincount(ues.cell, weights=np.where(np.isinf(required_bits), 0.0, required_bits),
                            minlength=snap.scene.n_cells)
@@ -195,7 +197,7 @@ def pf_schedule(rate: np.ndarray, cell: np.ndarray, remaining: np.ndarray, avg: 
         c = cell[idx]
         starts = np.flatnonzero(np.r_[True, c[1:] != c[:-1]])
         groups.append((idx, starts, np.diff(np.r_[starts, idx.size])))
-    a_avg = np.asarray(avg, dtype=float).copy()
+    a_avg = np.maximum(np.asarray(avg, dtype=float), PF_AVG_FLOOR_BPS)
     a_served = np.zeros(rate.shape[1])
     a_active = np.zeros(rate.shape[1])
     decay = 1.0 - 1.0 / tc_slots

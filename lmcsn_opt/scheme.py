@@ -86,6 +86,7 @@ def register(name: str, options: type, doc: str = ""):
 
 def _load_builtin():
     from . import baselines  # noqa: F401  (registers round_robin, greedy)
+    from . import formulations  # noqa: F401  (registers the cvxpy formulations)
 
 
 def registry() -> dict[str, _Entry]:

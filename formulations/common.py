@@ -1,0 +1,142 @@
+"""What the formulations share: problem data from a snapshot, conflict cliques, solver handling.
+
+Solver handling (SOLVER-NOTES.md): every solve records solver, status, objective, bound, compile_s,
+solve_s (wall clock around the solver call as well as the solver's own time) and iterations; a
+solver that is not installed, raises, times out or ends in any status but "optimal" is recorded with
+that status, and the caller falls back to a named baseline.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+SOLVERS = ("clarabel", "osqp", "highs", "scs")
+_CVXPY_NAME = {"clarabel": "CLARABEL", "osqp": "OSQP", "highs": "HIGHS", "scs": "SCS"}
+
+
+def installed_solvers() -> tuple[str, ...]:
+    import cvxpy as cp
+
+    have = set(cp.installed_solvers())
+    return tuple(s for s in SOLVERS if _CVXPY_NAME[s] in have)
+
+
+@dataclass(frozen=True)
+class LinkData:
+    """A beam-illumination instance: the target links of one snapshot (or a toy)."""
+
+    link: np.ndarray  # [n] link ids in the snapshot (or 0..n-1 for a toy)
+    cell: np.ndarray  # [n] target cell of each link
+    sat: np.ndarray  # [n] satellite row of each link
+    rate_bits: np.ndarray  # [n] bits the link delivers over the snapshot if lit in every slot
+    demand_bits: np.ndarray  # [cell] required bits of each target cell
+    cliques: tuple  # cliques of mutually conflicting cells (arrays of cell indices, size >= 2)
+    beams_per_sat: int
+    n_cells: int
+
+    @property
+    def n(self) -> int:
+        return int(self.link.size)
+
+    def structure_key(self) -> tuple:
+        """Everything the compiled problem's constants depend on (not the parameter values)."""
+        return (self.n, self.n_cells, self.beams_per_sat, self.cell.tobytes(), self.sat.tobytes(),
+                tuple(c.tobytes() for c in self.cliques))
+
+
+def conflict_cliques(conflicts, cells: np.ndarray | None = None) -> tuple:
+    """Cliques covering every edge of a conflict graph (CSR [cell, cell]): all triangles, plus the edges
+    in no triangle. A clique row sum_{links in K} x <= 1 is tighter than the pairwise rows it covers
+    (SOLVER-NOTES.md)."""
+    g = conflicts.tocsr()
+    n = g.shape[0]
+    keep = np.zeros(n, dtype=bool)
+    keep[np.arange(n) if cells is None else cells] = True
+    nb = [set(g.indices[g.indptr[i]:g.indptr[i + 1]]) & set(np.flatnonzero(keep)) if keep[i] else set()
+          for i in range(n)]
+    out, covered = [], set()
+    for i in range(n):
+        for j in nb[i]:
+            if j <= i:
+                continue
+            for k in nb[i] & nb[j]:
+                if k > j:
+                    out.append(np.array([i, j, k]))
+                    covered |= {(i, j), (i, k), (j, k)}
+    for i in range(n):
+        for j in nb[i]:
+            if j > i and (i, j) not in covered:
+                out.append(np.array([i, j]))
+    return tuple(out)
+
+
+def link_data(snap, cfg) -> LinkData:
+    """Instance of a snapshot: its target-cell links, their rates W SE(SNR) T without interference
+    (the avoidance rule keeps co-channel neighbours dark), the demand and the conflict cliques."""
+    from lmcsn_opt.evaluate import spectral_efficiency
+
+    nt = snap.n_target_links
+    link = np.arange(nt)
+    sc = snap.scene
+    rate = sc.bandwidth_hz * spectral_efficiency(snap.link_snr_lin[:nt], cfg) * cfg.time.snapshot_s
+    demand = snap.demand_bits if snap.demand_bits is not None else np.full(sc.n_cells, np.inf)
+    nc = sc.n_cells
+    conf = sc.conflicts[:nc][:, :nc]
+    return LinkData(link=link, cell=snap.link_cell[:nt].astype(np.int64), sat=snap.link_row[:nt].astype(np.int64),
+                    rate_bits=rate, demand_bits=np.asarray(demand, dtype=float), cliques=conflict_cliques(conf),
+                    beams_per_sat=cfg.service_beams.beams_per_satellite, n_cells=nc)
+
+
+@dataclass
+class SolveOutcome:
+    status: str
+    value: np.ndarray | None
+    objective: float
+    compile_s: float
+    solve_s: float
+    wall_s: float
+    iterations: int
+
+
+def solve(problem, solver: str, time_limit_s: float, warm_start: bool = False, verbose: bool = False,
+          max_iters: int | None = None) -> SolveOutcome:
+    """Solve a cvxpy problem with one of SOLVERS; never raises for solver trouble."""
+    import cvxpy as cp
+
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver {solver!r}; allowed: {', '.join(SOLVERS)}")
+    if solver not in installed_solvers():
+        return SolveOutcome("not_installed", None, float("nan"), 0.0, 0.0, 0.0, 0)
+    opts: dict = {}
+    if solver == "clarabel":
+        opts["time_limit"] = time_limit_s
+        if max_iters:
+            opts["max_iter"] = max_iters
+    elif solver == "highs":
+        opts["time_limit"] = time_limit_s
+    elif solver == "osqp":
+        opts["time_limit"] = time_limit_s
+        opts["max_iter"] = max_iters or 20000
+    elif solver == "scs":
+        opts["time_limit_secs"] = time_limit_s
+        if max_iters:
+            opts["max_iters"] = max_iters
+    t0 = time.perf_counter()
+    try:
+        problem.solve(solver=getattr(cp, _CVXPY_NAME[solver]), warm_start=warm_start, verbose=verbose, **opts)
+    except cp.error.SolverError as exc:
+        wall = time.perf_counter() - t0
+        return SolveOutcome(f"solver_error: {str(exc).splitlines()[0][:80]}", None, float("nan"), 0.0, wall, wall, 0)
+    except (cp.error.DCPError, cp.error.DGPError) as exc:  # a formulation the solver cannot take
+        return SolveOutcome(f"not_applicable: {exc.__class__.__name__}", None, float("nan"), 0.0, 0.0, 0.0, 0)
+    wall = time.perf_counter() - t0
+    st = problem.solver_stats
+    compile_s = float(getattr(problem, "compilation_time", None) or 0.0)
+    solve_s = float(st.solve_time) if st is not None and st.solve_time is not None else max(wall - compile_s, 0.0)
+    iters = int(st.num_iters) if st is not None and st.num_iters is not None else 0
+    status = str(problem.status)
+    return SolveOutcome(status, None, float(problem.value) if problem.value is not None else float("nan"),
+                        compile_s, solve_s, wall, iters)

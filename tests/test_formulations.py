@@ -1,0 +1,132 @@
+"""Formulations: small problems with known optima on every suitable installed solver (cvxpy style)."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from formulations_toys import toy_2sat_4cell
+from lmcsn_opt.formulations import illumination as il
+from lmcsn_opt.formulations.common import installed_solvers, solve
+from lmcsn_opt.formulations.rounding import round_pattern
+
+INSTALLED = installed_solvers()
+
+
+def _solve(data, objective, solver):
+    reg = 1e-6 if solver == "osqp" else 0.0
+    b = il.build_relaxation(data, objective, reg)
+    il.set_values(b, data)
+    out = solve(b.problem, solver, 30.0)
+    return b, out
+
+
+@pytest.mark.parametrize("solver", [s for s in il.SUITS["max_served"] if s in INSTALLED])
+def test_lp_toy_max_served_hand_optimum(solver):
+    # hand optimum (see formulations_toys.py): x = (0.5, 0.5, 0.5, 0, 0.5), served 5 + 7 + 0 + 2.5 = 14.5 Mbit
+    data = toy_2sat_4cell()
+    b, out = _solve(data, "max_served", solver)
+    assert out.status == "optimal", out.status
+    x = np.asarray(b.x.value)
+    tol = 2e-3 if solver in ("osqp", "scs") else 1e-5
+    assert il.objective_value("max_served", data, x) == pytest.approx(14.5, abs=14.5 * tol)
+    assert np.allclose(x, [0.5, 0.5, 0.5, 0.0, 0.5], atol=5e-2 if solver in ("osqp", "scs") else 1e-4)
+
+
+@pytest.mark.parametrize("solver", [s for s in il.SUITS["max_min"] if s in INSTALLED])
+def test_lp_toy_max_min_hand_optimum(solver):
+    # max-min satisfaction: the clique {1, 2} and satellite 1 leave t* = 0.5
+    data = toy_2sat_4cell()
+    b, out = _solve(data, "max_min", solver)
+    assert out.status == "optimal", out.status
+    x = np.asarray(b.x.value)
+    assert il.objective_value("max_min", data, x) == pytest.approx(0.5, abs=2e-3)
+
+
+@pytest.mark.parametrize("solver", [s for s in il.SUITS["proportional_fair"] if s in INSTALLED])
+def test_lp_toy_pf_beats_the_max_served_point_on_its_own_objective(solver):
+    data = toy_2sat_4cell()
+    b, out = _solve(data, "proportional_fair", solver)
+    assert out.status == "optimal", out.status
+    x_pf = np.asarray(b.x.value)
+    x_ms = np.array([0.5, 0.5, 0.5, 0.0, 0.5])  # the max-served optimum leaves cell 2 dark: log(1e-3)
+    assert il.objective_value("proportional_fair", data, x_pf) > il.objective_value("proportional_fair", data, x_ms)
+    assert il.objective_value("proportional_fair", data, x_pf) < 0.5 + np.log(5 * 8 * 4 * 5)  # below all-served
+
+
+def test_exp_cone_refused_by_osqp_and_highs():
+    data = toy_2sat_4cell()
+    for s in ("osqp", "highs"):
+        if s in INSTALLED:
+            b = il.build_relaxation(data, "proportional_fair")
+            il.set_values(b, data)
+            out = solve(b.problem, s, 10.0)
+            assert out.status.startswith("solver_error") or out.status.startswith("not_applicable"), out.status
+
+
+def test_dpp_resolve_equals_fresh_build():
+    # same structure, new demand: updating the parameters gives the fresh build's answer
+    data = toy_2sat_4cell()
+    b = il.build_relaxation(data, "max_served")
+    il.set_values(b, data)
+    solve(b.problem, "clarabel", 30.0)
+    assert b.problem.is_dpp()
+    data2 = toy_2sat_4cell(demand_mbit=(1.0, 20.0, 4.0, 0.5))
+    il.set_values(b, data2)
+    out1 = solve(b.problem, "clarabel", 30.0)
+    v1 = il.objective_value("max_served", data2, np.asarray(b.x.value))
+    fresh = il.build_relaxation(data2, "max_served")
+    il.set_values(fresh, data2)
+    out2 = solve(fresh.problem, "clarabel", 30.0)
+    v2 = il.objective_value("max_served", data2, np.asarray(fresh.x.value))
+    assert out1.status == out2.status == "optimal"
+    assert v1 == pytest.approx(v2, rel=1e-6)
+
+
+def test_not_installed_solver_is_recorded():
+    from lmcsn_opt.formulations import common
+
+    data = toy_2sat_4cell()
+    b = il.build_relaxation(data, "max_served")
+    il.set_values(b, data)
+    saved = common.installed_solvers
+    try:
+        common.installed_solvers = lambda: ("clarabel",)
+        out = common.solve(b.problem, "highs", 10.0)
+    finally:
+        common.installed_solvers = saved
+    assert out.status == "not_installed"
+
+
+def test_iteration_limit_is_not_optimal():
+    data = toy_2sat_4cell()
+    b = il.build_relaxation(data, "max_served")
+    il.set_values(b, data)
+    out = solve(b.problem, "clarabel", 30.0, max_iters=1)
+    assert out.status != "optimal"
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 8), st.integers(1, 4))
+def test_rounding_is_feasible_and_never_beats_the_relaxation(seed, F, B):
+    data = toy_random(seed, B)
+    b = il.build_relaxation(data, "max_served")
+    il.set_values(b, data)
+    out = solve(b.problem, "clarabel", 30.0)
+    assert out.status == "optimal"
+    x = np.clip(np.asarray(b.x.value), 0, 1)
+    alpha = round_pattern(x, data.cell, data.sat, data.cliques, F, B, data.n_cells)
+    # per slot: beam budget, one beam per cell, no two conflicting cells lit
+    for f in range(F):
+        lit = np.flatnonzero(alpha[f])
+        assert np.bincount(data.sat[lit], minlength=data.sat.max() + 1).max(initial=0) <= B
+        cells = data.cell[lit]
+        assert np.unique(cells).size == cells.size
+        for q in data.cliques:
+            assert np.isin(cells, q).sum() <= 1
+    relaxed = il.objective_value("max_served", data, x)
+    rounded = il.objective_value("max_served", data, alpha.mean(axis=0))
+    assert rounded <= relaxed + 1e-6 * max(1.0, abs(relaxed))
+
+
+from formulations_toys import toy_random  # noqa: E402
