@@ -130,3 +130,50 @@ def test_rounding_is_feasible_and_never_beats_the_relaxation(seed, F, B):
 
 
 from formulations_toys import toy_random  # noqa: E402
+
+
+@pytest.mark.skipif("highs" not in INSTALLED, reason="HiGHS not installed")
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 4))
+def test_milp_between_rounded_and_relaxed(seed, F):
+    from lmcsn_opt.formulations import milp
+
+    data = toy_random(seed, 1, n_cells=8, n_sats=3)
+    b = il.build_relaxation(data, "max_served")
+    il.set_values(b, data)
+    assert solve(b.problem, "clarabel", 30.0).status == "optimal"
+    x = np.clip(np.asarray(b.x.value), 0, 1)
+    relaxed = il.objective_value("max_served", data, x)
+    rounded = il.objective_value("max_served", data,
+                                 round_pattern(x, data.cell, data.sat, data.cliques, F, 1, data.n_cells).mean(axis=0))
+    alpha, info = milp.solve_milp(data, F, "max_served", "highs", 30.0)
+    assert info.status == "optimal"
+    tol = 1e-6 * max(1.0, relaxed)
+    assert rounded - tol <= info.objective <= relaxed + tol
+
+
+@pytest.mark.skipif("highs" not in INSTALLED, reason="HiGHS not installed")
+def test_milp_toy_optimum_by_enumeration():
+    # brute force over every frame of 2 slots on the toy (5 links, 2^10 patterns)
+    from itertools import product
+
+    from lmcsn_opt.formulations import milp
+
+    data = toy_2sat_4cell()
+    best = -1.0
+    for bits in product([0, 1], repeat=10):
+        a = np.array(bits, dtype=bool).reshape(2, 5)
+        ok = True
+        for f in range(2):
+            lit = np.flatnonzero(a[f])
+            if np.bincount(data.sat[lit], minlength=2).max(initial=0) > 1:
+                ok = False
+            cells = data.cell[lit]
+            if np.unique(cells).size != cells.size or np.isin(cells, [1, 2]).sum() > 1:
+                ok = False
+        if ok:
+            best = max(best, il.objective_value("max_served", data, a.mean(axis=0)))
+    alpha, info = milp.solve_milp(data, 2, "max_served", "highs", 30.0)
+    assert info.status == "optimal"
+    assert info.objective == pytest.approx(best, abs=1e-6)
+    assert best == pytest.approx(14.5, abs=1e-9)  # F = 2 realises the LP optimum (all shares are halves)
