@@ -152,6 +152,60 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_solvers(args) -> int:
+    from .compare import FORMULATIONS, LP_FORMULATIONS
+    from .formulations.common import SOLVERS, installed_solvers
+    from .formulations.illumination import SUITS
+
+    have = installed_solvers()
+    print(f"{'solver':10s} {'installed':9s} formulations")
+    for s in SOLVERS:
+        forms = [f for f in FORMULATIONS
+                 if s in SUITS[LP_FORMULATIONS[f] if f in LP_FORMULATIONS else "milp"]]
+        note = " (QP form: -eps ||x||^2 added)" if s == "osqp" else ""
+        print(f"{s:10s} {'yes' if s in have else 'no':9s} {', '.join(forms)}{note}")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    import datetime as dt
+    from pathlib import Path
+
+    from . import __version__, compare, runner, store
+    from .formulations.common import SOLVERS, installed_solvers
+
+    study = load_study(args.study)
+    cfg = study.scenario(args.scenario)
+    forms = compare.FORMULATIONS if args.formulations is None else [x.strip() for x in args.formulations.split(",")]
+    for f in forms:
+        if f not in compare.FORMULATIONS:
+            raise ConfigError("--formulations", f, "a comma-separated list of " + ", ".join(compare.FORMULATIONS))
+    solvers = installed_solvers() if args.solvers is None else [x.strip() for x in args.solvers.split(",")]
+    for s in solvers:
+        if s not in SOLVERS:
+            raise ConfigError("--solvers", s, "a comma-separated list of " + ", ".join(SOLVERS))
+    n = _n_snapshots(args.snapshots if args.snapshots is not None else min(3, cfg.time.n_snapshots), cfg)
+    out = Path(args.out if args.out else Path("runs") / f"{cfg.study.name}_compare")
+    out.mkdir(parents=True, exist_ok=True)
+    for old in ("solvers.csv", "solvers.md", "solvers.tex"):
+        (out / old).unlink(missing_ok=True)
+    manifest = {"study_file": str(args.study), "study_sha256": study.sha256, "seed": cfg.study.seed,
+                "scenario": cfg.scenario, "formulations": list(forms), "solvers": list(solvers),
+                "snapshots_requested": n, "package_version": __version__, "versions": store.versions(),
+                "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False}
+    store.write_manifest(out, manifest)
+    rows = compare.compare(cfg, forms, solvers, n, progress=runner.Progress(n, f"{cfg.scenario} compare", args.quiet))
+    store.atomic_write_text(out / "solvers.csv", compare.solvers_csv(rows))
+    store.atomic_write_text(out / "solvers.md", compare.solvers_markdown(rows))
+    store.atomic_write_text(out / "solvers.tex", compare.solvers_latex(rows))
+    manifest.update(complete=True, snapshots_done=n, files=["solvers.csv", "solvers.md", "solvers.tex"],
+                    finished_utc=dt.datetime.now(dt.timezone.utc).isoformat())
+    store.write_manifest(out, manifest)
+    if not args.quiet:
+        print(compare.solvers_markdown(rows))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="lmcsn", description="LEO mega-constellation network toolkit")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -176,6 +230,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None, help="run directory (default runs/STUDY_NAME)")
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_run)
+    c = sub.add_parser("compare", help="formulations x solvers on the same snapshots: solvers.csv/md/tex")
+    c.add_argument("study")
+    c.add_argument("--scenario", default=None)
+    c.add_argument("--formulations", default=None, help="comma-separated (default: all)")
+    c.add_argument("--solvers", default=None, help="comma-separated: clarabel,osqp,highs,scs (default: installed)")
+    c.add_argument("--snapshots", type=int, default=None, help="snapshots (default 3)")
+    c.add_argument("--out", default=None, help="output directory (default runs/STUDY_NAME_compare)")
+    c.add_argument("--quiet", action="store_true")
+    c.set_defaults(func=cmd_compare)
+    sv = sub.add_parser("solvers", help="installed cvxpy solvers and the formulations each can take")
+    sv.set_defaults(func=cmd_solvers)
     return p
 
 
