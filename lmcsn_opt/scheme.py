@@ -89,10 +89,16 @@ def _load_builtin():
     from . import formulations  # noqa: F401  (registers the cvxpy formulations)
 
 
+_BUILTIN_ORDER = ("round_robin", "greedy", "illumination_lp", "illumination_lp_maxmin", "illumination_lp_pf",
+                  "illumination_milp")
+
+
 def registry() -> dict[str, _Entry]:
-    """All registered schemes (built-ins loaded on first use)."""
+    """All registered schemes (built-ins loaded on first use), built-ins first in a fixed order, then
+    others in registration order, whatever the import order was."""
     _load_builtin()
-    return _REGISTRY
+    names = [n for n in _BUILTIN_ORDER if n in _REGISTRY] + [n for n in _REGISTRY if n not in _BUILTIN_ORDER]
+    return {n: _REGISTRY[n] for n in names}
 
 
 def scheme_names() -> tuple[str, ...]:
