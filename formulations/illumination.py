@@ -207,7 +207,8 @@ def _decide_relaxed(self, snap, state):
     if x is None:
         return _with_fallback(self, snap, state, info)
     F = frame_slots(snap, self.cfg)
-    a_t = round_pattern(x, data.cell, data.sat, data.cliques, F, data.beams_per_sat, data.n_cells)
+    a_t = round_pattern(x, data.cell, data.sat, data.cliques, F, data.beams_per_sat, data.n_cells,
+                        data.rate_bits)
     alpha = np.zeros((F, snap.n_links), dtype=bool)
     alpha[:, data.link] = a_t
     rounded = objective_value(self.options.objective, data, a_t.mean(axis=0))

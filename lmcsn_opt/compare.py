@@ -67,7 +67,8 @@ def compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int = 150,
                         solvers_[key] = il._Relaxed(cfg, opts)
                     x, info = solvers_[key].solve_relaxed(data)
                     if x is not None:
-                        a = round_pattern(x, data.cell, data.sat, data.cliques, F, data.beams_per_sat, data.n_cells)
+                        a = round_pattern(x, data.cell, data.sat, data.cliques, F, data.beams_per_sat, data.n_cells,
+                                          data.rate_bits)
                         info = dataclasses.replace(info, objective=il.objective_value(objective, data, a.mean(axis=0)))
                     rows.append(_row(cfg, form, s, k, info))
             elif form == "illumination_milp":
@@ -75,7 +76,8 @@ def compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int = 150,
                 relax = il._Relaxed(cfg, il.IlluminationOptions(objective="max_served", solver="clarabel"))
                 x, linfo = relax.solve_relaxed(sub)
                 if x is not None:
-                    a = round_pattern(x, sub.cell, sub.sat, sub.cliques, F, sub.beams_per_sat, sub.n_cells)
+                    a = round_pattern(x, sub.cell, sub.sat, sub.cliques, F, sub.beams_per_sat, sub.n_cells,
+                                      sub.rate_bits)
                     rounded = il.objective_value("max_served", sub, a.mean(axis=0))
                     rows.append(_row(cfg, "illumination_lp@sub", "clarabel", k,
                                      dataclasses.replace(linfo, objective=rounded)))

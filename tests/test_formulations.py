@@ -115,7 +115,7 @@ def test_rounding_is_feasible_and_never_beats_the_relaxation(seed, F, B):
     out = solve(b.problem, "clarabel", 30.0)
     assert out.status == "optimal"
     x = np.clip(np.asarray(b.x.value), 0, 1)
-    alpha = round_pattern(x, data.cell, data.sat, data.cliques, F, B, data.n_cells)
+    alpha = round_pattern(x, data.cell, data.sat, data.cliques, F, B, data.n_cells, data.rate_bits)
     # per slot: beam budget, one beam per cell, no two conflicting cells lit
     for f in range(F):
         lit = np.flatnonzero(alpha[f])
@@ -145,7 +145,8 @@ def test_milp_between_rounded_and_relaxed(seed, F):
     x = np.clip(np.asarray(b.x.value), 0, 1)
     relaxed = il.objective_value("max_served", data, x)
     rounded = il.objective_value("max_served", data,
-                                 round_pattern(x, data.cell, data.sat, data.cliques, F, 1, data.n_cells).mean(axis=0))
+                                 round_pattern(x, data.cell, data.sat, data.cliques, F, 1, data.n_cells,
+                                               data.rate_bits).mean(axis=0))
     alpha, info = milp.solve_milp(data, F, "max_served", "highs", 30.0)
     assert info.status == "optimal"
     tol = 1e-6 * max(1.0, relaxed)
