@@ -117,6 +117,8 @@ def solve(problem, solver: str, time_limit_s: float, warm_start: bool = False, v
             opts["max_iter"] = max_iters
     elif solver == "highs":
         opts["time_limit"] = time_limit_s
+        opts["log_to_console"] = False  # highspy prints its banner otherwise
+        opts["output_flag"] = False
     elif solver == "osqp":
         opts["time_limit"] = time_limit_s
         opts["max_iter"] = max_iters or 20000

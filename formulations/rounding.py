@@ -89,4 +89,21 @@ def round_pattern(x: np.ndarray, cell: np.ndarray, sat: np.ndarray, cliques, F: 
         alpha[pick, l] = True
         cell_lit[pick, c] = True
         sat_used[pick, s] += 1
+    # repair: a cell that wanted slots but found none tries its other links (other satellites)
+    wanted = np.bincount(cell, weights=counts, minlength=n_cells) > 0
+    r = np.ones(n_links) if rate is None else np.asarray(rate, dtype=float)
+    for c in np.flatnonzero(wanted & ~cell_lit.any(axis=0)):
+        nb = list(nbrs[c])
+        for l in sorted(np.flatnonzero(cell == c), key=lambda i: -r[i]):
+            s = int(sat[l])
+            ok = ~cell_lit[:, c] & (sat_used[:, s] < B)
+            if nb:
+                ok &= ~cell_lit[:, nb].any(axis=1)
+            slots = np.flatnonzero(ok)
+            if slots.size:
+                f = slots[np.argmin(alpha[slots].sum(axis=1))]
+                alpha[f, l] = True
+                cell_lit[f, c] = True
+                sat_used[f, s] += 1
+                break
     return alpha

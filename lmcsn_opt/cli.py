@@ -116,12 +116,13 @@ def cmd_run(args) -> int:
                 "package_version": __version__, "versions": store.versions(),
                 "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
     store.write_manifest(out, manifest)
-    rows, extras, files, timings, results = [], {}, [], {}, []
+    rows, extras, files, timings, results, solve_rows = [], {}, [], {}, [], []
     for name in names:
         cfg = study.scenario(name)
         res = runner.run_scenario(cfg, schemes, n[name], quiet=args.quiet)
         rows += runner.kpi_rows(res)
         for r in res.runs:
+            solve_rows += [{"scenario": name, "scheme": r.name, **row} for row in r.solves]
             tot = kpi.summarise(kpi.unmet_capacity_total(r.records))
             extras[(name, r.name)] = {"Unmet capacity, total over target cells": {"unit": "Mbit/s", **tot}}
             timings[f"{name}/{r.name}"] = r.timings
@@ -143,6 +144,8 @@ def cmd_run(args) -> int:
     except ImportError:
         pass
     files += report.write_tables(out, rows, extras)
+    store.atomic_write_text(out / "decisions.csv", report.decisions_csv(solve_rows))
+    files.append("decisions.csv")
     manifest.update(files=files, timings_s=timings, complete=True,
                     finished_utc=dt.datetime.now(dt.timezone.utc).isoformat())
     store.write_manifest(out, manifest)

@@ -84,6 +84,20 @@ def kpis_latex(rows: list[dict], extras: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+DECISION_HEADER = ("scenario", "scheme", "snapshot", "solver", "status", "objective", "bound", "compile_s", "solve_s",
+                   "iterations")
+
+
+def decisions_csv(rows: list[dict]) -> str:
+    """How every snapshot's decision was made (heuristic, or solver status incl. fallbacks)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(DECISION_HEADER)
+    for r in rows:
+        w.writerow([_fmt(r[h], 6) if isinstance(r[h], float) else r[h] for h in DECISION_HEADER])
+    return buf.getvalue()
+
+
 def write_tables(out: Path, rows: list[dict], extras: dict | None = None) -> list[str]:
     atomic_write_text(out / "kpis.csv", kpis_csv(rows))
     atomic_write_text(out / "kpis.md", kpis_markdown(rows, extras))
@@ -194,7 +208,8 @@ def write_figures(out: Path, result) -> list[str]:
         ax.set_ylabel("CDF")
         ax.set_title(title)
         ax.grid(True, alpha=0.3)
-        ax.legend()
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
         _save(fig, out / fname)
         plt.close(fig)
         written.append(fname)
@@ -214,6 +229,13 @@ def write_figures(out: Path, result) -> list[str]:
             f"{scen}: access capacity", f"figures/cdf_access_capacity_{scen}.png")
         cdf([(cp.name, kpi.mobility_interruption_time(cp.records)) for cp in result.cp_runs], "mobility interruption time (ms)",
             f"{scen}: mobility interruption time", f"figures/cdf_interruption_{scen}.png")
+    if result.runs:
+        curves = []
+        for run in result.runs:
+            u = kpi.unmet_capacity(run.records)
+            curves.append((run.name, u[np.isfinite(u)]))
+        cdf(curves, "unmet capacity per cell (Mbit/s)", f"{scen}: unmet capacity per cell across schemes",
+            f"figures/cdf_unmet_capacity_{scen}.png", log=True)
     for run in result.runs:
         avail = np.mean([r.lit_share for r in run.records], axis=0)
         unmet = np.mean([np.where(np.isinf(r.cell_required_bps), np.nan,

@@ -8,6 +8,7 @@ the same traffic.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ class SchemeRun:
     traffic: object = None
     pf_avg: np.ndarray | None = None
     records: list = field(default_factory=list)
+    solves: list = field(default_factory=list)  # SolveInfo of every snapshot's decision, as dicts
     timings: dict = field(default_factory=lambda: {"decide_s": 0.0, "evaluate_s": 0.0})
 
 
@@ -127,6 +129,7 @@ def run_scenario(cfg, scheme_names, n_snapshots: int, quiet: bool = False, cp_na
             run.pf_avg = res.pf_avg_bps
             run.traffic = traffic.after_service(run.traffic, req, res.served_bits)
             run.records.append(record_of(s, res))
+            run.solves.append({"snapshot": k, **dataclasses.asdict(decision.info)})
         for cp in cp_runs:
             t = time.perf_counter()
             rec, cp.state = mobility.step(cp.name, snap, ues, cp.state, cfg)
