@@ -178,3 +178,42 @@ def test_milp_toy_optimum_by_enumeration():
     assert info.status == "optimal"
     assert info.objective == pytest.approx(best, abs=1e-6)
     assert best == pytest.approx(14.5, abs=1e-9)  # F = 2 realises the LP optimum (all shares are halves)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_power_maxmin_gp_matches_bisection(seed):
+    # 5 beams on 2 satellites with random couplings: the DGP optimum equals the bisection/LP answer
+    import scipy.sparse as sp
+
+    from lmcsn_opt.formulations.power import bisection_maxmin, power_maxmin
+
+    rng = np.random.default_rng(seed)
+    n = 5
+    s_bb = rng.uniform(5, 50, n)
+    C = rng.uniform(0, 2, (n, n)) * (rng.random((n, n)) < 0.7)
+    np.fill_diagonal(C, 0)
+    i_fixed = rng.uniform(0, 1, n)
+    sat = np.array([0, 0, 0, 1, 1])
+    q, t, info = power_maxmin(s_bb, sp.csr_matrix(C), i_fixed, sat, q_max=2.0)
+    assert info.status == "optimal"
+    ref = bisection_maxmin(s_bb, C, i_fixed, sat, q_max=2.0)
+    assert t == pytest.approx(ref, rel=1e-4)
+    # the powers respect the budgets, and every beam reaches (nearly) the common SINR t
+    assert np.all(q <= 2.0 + 1e-6)
+    for l in (0, 1):
+        assert q[sat == l].sum() <= (sat == l).sum() + 1e-6
+    sinr = q * s_bb / (1 + i_fixed + C.T @ q)
+    assert sinr.min() == pytest.approx(t, rel=1e-4)
+
+
+def test_power_maxmin_beats_equal_power():
+    import scipy.sparse as sp
+
+    from lmcsn_opt.formulations.power import power_maxmin
+
+    s_bb = np.array([40.0, 5.0, 20.0])
+    C = np.array([[0, 3.0, 0.5], [0.2, 0, 0.1], [0.5, 1.0, 0]])
+    i0 = np.zeros(3)
+    q, t, info = power_maxmin(s_bb, sp.csr_matrix(C), i0, np.array([0, 0, 0]))
+    equal = (s_bb / (1 + C.T @ np.ones(3))).min()
+    assert info.status == "optimal" and t > equal

@@ -1,0 +1,123 @@
+"""power_maxmin: per-beam power of one slot's lit beams maximising the minimum SINR, with interference
+coupling, as a geometric program (cvxpy DGP, ``solve(gp=True)``).
+
+Powers are shares q_b of the nominal beam power (q = 1: the configured EIRP). With s_jb the SNR that
+beam j at nominal power produces at the centre of beam b's cell (Snapshot.rx_snr):
+
+    maximise t
+    subject to  t (1 + I_b + sum_{j != b} s_jb q_j) / (s_bb q_b) <= 1     for every lit beam b
+                sum_{b of satellite l} q_b <= n_l                          satellite power budget
+                q_b <= q_max                                               per-beam amplifier limit
+
+a posynomial program (Boyd, Kim, Vandenberghe, Hassibi, "A tutorial on geometric programming", 2007,
+section 6.2). I_b is the interference of the beams held at nominal power (the background beams of
+the interfering satellites) and of couplings below ``coupling_floor`` (folded in at nominal power to
+keep the program sparse). Checked against bisection on t with an LP feasibility test in q.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from lmcsn_opt.scheme import SolveInfo
+
+
+def power_maxmin(s_bb: np.ndarray, s_cross: sp.spmatrix, i_fixed: np.ndarray, sat: np.ndarray,
+                 q_max: float = 2.0, solver: str = "clarabel"):
+    """(q [b] or None, t, SolveInfo) of the max-min SINR power program for one slot.
+
+    s_bb [b] own SNR at nominal power; s_cross [j, b] SNR of beam j at beam b's cell (diagonal
+    ignored); i_fixed [b] interference at nominal power of the beams not optimised; sat [b] satellite
+    of each beam (budget = its number of beams at nominal power)."""
+    import cvxpy as cp
+
+    from .common import _CVXPY_NAME, installed_solvers
+
+    n = s_bb.size
+    if solver not in installed_solvers():
+        return None, np.nan, SolveInfo(solver=solver, status="not_installed")
+    C = sp.csr_matrix(s_cross, dtype=float).tolil()
+    C.setdiag(0)
+    C = C.tocsc()
+    C.eliminate_zeros()
+    q = cp.Variable(n, pos=True, name="q")
+    t = cp.Variable(pos=True, name="t")
+    cons = [q <= q_max]
+    for b in range(n):
+        col = C.getcol(b)
+        js, vals = col.indices, col.data
+        denom = (1.0 + i_fixed[b])
+        expr = denom
+        if js.size:
+            expr = denom + cp.sum(cp.multiply(vals, q[js]))
+        cons.append(t * expr / (s_bb[b] * q[b]) <= 1)
+    for l in np.unique(sat):
+        idx = np.flatnonzero(sat == l)
+        cons.append(cp.sum(q[idx]) <= float(idx.size))
+    prob = cp.Problem(cp.Maximize(t), cons)
+    t0 = time.perf_counter()
+    try:
+        prob.solve(gp=True, solver=getattr(cp, _CVXPY_NAME[solver]))
+    except cp.error.SolverError as exc:
+        return None, np.nan, SolveInfo(solver=solver, status=f"solver_error: {str(exc)[:60]}",
+                                       solve_s=time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    st = prob.solver_stats
+    info = SolveInfo(solver=solver, status=str(prob.status), objective=float(t.value) if t.value is not None else np.nan,
+                     bound=float(t.value) if t.value is not None else np.nan,
+                     compile_s=float(getattr(prob, "compilation_time", 0.0) or 0.0),
+                     solve_s=float(st.solve_time) if st and st.solve_time else wall,
+                     iterations=int(st.num_iters) if st and st.num_iters else 0)
+    if prob.status != "optimal":
+        return None, np.nan, info
+    return np.asarray(q.value), float(t.value), info
+
+
+def bisection_maxmin(s_bb, s_cross, i_fixed, sat, q_max=2.0, tol=1e-7):
+    """Reference: bisection on t; for fixed t the constraints are linear in q (scipy linprog feasibility)."""
+    from scipy.optimize import linprog
+
+    n = s_bb.size
+    C = np.asarray(sp.csr_matrix(s_cross).toarray(), dtype=float)
+    np.fill_diagonal(C, 0.0)
+    sats = np.unique(sat)
+    A_b = np.array([(sat == l).astype(float) for l in sats])
+    b_b = np.array([float((sat == l).sum()) for l in sats])
+
+    def feasible(t):
+        # t (1 + I_b + sum_j C_jb q_j) - s_bb q_b <= 0
+        A = t * C.T - np.diag(s_bb)
+        rhs = -t * (1.0 + i_fixed)
+        res = linprog(np.zeros(n), A_ub=np.vstack([A, A_b]), b_ub=np.concatenate([rhs, b_b]),
+                      bounds=[(0, q_max)] * n, method="highs")
+        return res.status == 0
+
+    lo, hi = 0.0, float(np.max(s_bb) * q_max / 1.0)
+    while hi - lo > tol * max(1.0, hi):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if feasible(mid) else (lo, mid)
+    return lo
+
+
+def slot_instance(snap, lit_links: np.ndarray, coupling_floor: float = 1e-3):
+    """Instance of one slot: the lit target links are optimised, the other lit links stay at nominal
+    power. Returns (target links, s_bb, s_cross [j, b], i_fixed [b], sat [b])."""
+    nt = snap.n_target_links
+    tl = lit_links[lit_links < nt]
+    other = lit_links[lit_links >= nt]
+    cells = snap.link_cell[tl]
+    rx = snap.rx_snr
+    s_bb = np.asarray(rx[tl, cells]).ravel().astype(float)
+    cross = rx[tl][:, cells].tocsr().astype(float)  # [j, b]
+    small = cross.copy()
+    small.data[small.data >= coupling_floor] = 0.0
+    small.eliminate_zeros()
+    cross.data[cross.data < coupling_floor] = 0.0
+    cross.eliminate_zeros()
+    i_fixed = np.asarray(rx[other][:, cells].sum(axis=0)).ravel() if other.size else np.zeros(tl.size)
+    diag = small.diagonal()
+    i_fixed = i_fixed + np.asarray(small.sum(axis=0)).ravel() - diag
+    return tl, s_bb, cross, i_fixed, snap.link_row[tl]
