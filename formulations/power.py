@@ -10,7 +10,11 @@ beam j at nominal power produces at the centre of beam b's cell (Snapshot.rx_snr
                 q_b <= q_max                                               per-beam amplifier limit
 
 a posynomial program (Boyd, Kim, Vandenberghe, Hassibi, "A tutorial on geometric programming", 2007,
-section 6.2). I_b is the interference of the beams held at nominal power (the background beams of
+section 6.2). Measured on paper-study slots (447 beams), Clarabel returns "optimal" on some instances
+and "optimal_inaccurate" on others of the same family; the scheme therefore records the GP's status
+and, when it is not optimal, solves the same max-min problem exactly by bisection on t (quasiconvex:
+for fixed t the constraints are linear in q, an LP feasibility test with HiGHS through scipy;
+Boyd & Vandenberghe, Convex Optimization, section 4.2.5), also recorded. I_b is the interference of the beams held at nominal power (the background beams of
 the interfering satellites) and of couplings below ``coupling_floor`` (folded in at nominal power to
 keep the program sparse). Checked against bisection on t with an LP feasibility test in q.
 """
@@ -121,3 +125,34 @@ def slot_instance(snap, lit_links: np.ndarray, coupling_floor: float = 1e-3):
     diag = small.diagonal()
     i_fixed = i_fixed + np.asarray(small.sum(axis=0)).ravel() - diag
     return tl, s_bb, cross, i_fixed, snap.link_row[tl]
+
+
+def allocate(s_bb, s_cross, i_fixed, sat, q_max=2.0, solver="clarabel", method="gp_then_bisection"):
+    """(q, t, status text, SolveInfo of the GP): the GP, and bisection when the GP is not optimal (or
+    method = "bisection")."""
+    info = SolveInfo(solver=solver, status="skipped")
+    if method in ("gp", "gp_then_bisection"):
+        q, t, info = power_maxmin(s_bb, s_cross, i_fixed, sat, q_max, solver)
+        if q is not None or method == "gp":
+            return q, t, f"gp {info.status}", info
+    t0 = time.perf_counter()
+    t = bisection_maxmin(s_bb, s_cross, i_fixed, sat, q_max, tol=1e-6)
+    q = _feasible_q(t, s_bb, s_cross, i_fixed, sat, q_max)
+    info = SolveInfo(solver="highs", status="optimal" if q is not None else "infeasible", objective=t, bound=t,
+                     solve_s=info.solve_s + time.perf_counter() - t0)
+    return q, t, f"gp {info.status if method != 'bisection' else 'skipped'}; bisection", info
+
+
+def _feasible_q(t, s_bb, s_cross, i_fixed, sat, q_max):
+    from scipy.optimize import linprog
+
+    n = s_bb.size
+    C = np.asarray(sp.csr_matrix(s_cross).toarray(), dtype=float)
+    np.fill_diagonal(C, 0.0)
+    sats = np.unique(sat)
+    A_b = np.array([(sat == l).astype(float) for l in sats])
+    b_b = np.array([float((sat == l).sum()) for l in sats])
+    A = t * C.T - np.diag(s_bb)
+    res = linprog(np.ones(n), A_ub=np.vstack([A, A_b]), b_ub=np.concatenate([-t * (1.0 + i_fixed), b_b]),
+                  bounds=[(0, q_max)] * n, method="highs")  # least total power achieving t
+    return res.x if res.status == 0 else None

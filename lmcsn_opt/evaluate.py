@@ -157,8 +157,19 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
         sinr = s / (1.0 + radio.interference_lin[f, a_cell[on]])
         bshare = 1.0 if decision.bandwidth_share is None else decision.bandwidth_share[f, l[on]]
         rate[f, on] = bw * bshare * spectral_efficiency(sinr, cfg)
-    a_served, a_active, a_avg = pf_schedule(rate, a_cell, remaining, avg[act], n_win, slot,
-                                            up.pf_time_constant_slots)
+    in_beam_info = None
+    if decision.in_beam == "bandwidth_pf":
+        from .formulations.bandwidth import pf_shares
+
+        shares, in_beam_info = pf_shares(a_cell, solver=decision.in_beam_solver)
+        if shares is None:  # recorded; the PF scheduler takes over
+            a_served, a_active, a_avg = pf_schedule(rate, a_cell, remaining, avg[act], n_win, slot,
+                                                    up.pf_time_constant_slots)
+        else:
+            a_served, a_active, a_avg = share_schedule(rate, shares, remaining, avg[act], n_win, slot)
+    else:
+        a_served, a_active, a_avg = pf_schedule(rate, a_cell, remaining, avg[act], n_win, slot,
+                                                up.pf_time_constant_slots)
     served[act] = a_served / scale
     active_slots[act] = a_active
     idle = np.ones(n_ue, dtype=bool)
@@ -176,6 +187,24 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
         cell_required_bps=req_cell / T, cell_offered_bps=off_cell / T, lit_share=radio.lit_share,
         serve_link=radio.serve_link, energy_j=radio.energy_j, pf_avg_bps=avg,
     )
+
+
+def share_schedule(rate: np.ndarray, shares: np.ndarray, remaining: np.ndarray, avg: np.ndarray, n_slots: int,
+                   slot_s: float):
+    """Static band shares: in every slot each UE with data gets share_i of its lit beam's rate (the
+    share of a UE whose data runs out is not handed to others within the snapshot).
+    Returns (served bits [ue], slots with data [ue], avg unchanged)."""
+    F = rate.shape[0]
+    served = np.zeros(rate.shape[1])
+    active = np.zeros(rate.shape[1])
+    for t in range(n_slots):
+        f = t % F
+        has = remaining > 0
+        active += has
+        bits = np.where(has, np.minimum(rate[f] * shares * slot_s, remaining), 0.0)
+        remaining -= bits
+        served += bits
+    return served, active, np.asarray(avg, dtype=float)
 
 
 def pf_schedule(rate: np.ndarray, cell: np.ndarray, remaining: np.ndarray, avg: np.ndarray, n_slots: int,

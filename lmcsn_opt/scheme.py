@@ -42,6 +42,8 @@ class Decision:
     bandwidth_share: np.ndarray | None = None  # [slot, link] share of the band used by the beam
     relaxed: np.ndarray | None = None  # [link] fractional solution when there is one
     info: SolveInfo = field(default_factory=SolveInfo)
+    in_beam: str = "pf_scheduler"  # how a lit beam's band is shared: PF scheduler, or "bandwidth_pf" shares
+    in_beam_solver: str = "clarabel"
 
     def __post_init__(self):
         if self.alpha.ndim != 2 or self.alpha.dtype != bool:
@@ -90,7 +92,7 @@ def _load_builtin():
 
 
 _BUILTIN_ORDER = ("round_robin", "greedy", "illumination_lp", "illumination_lp_maxmin", "illumination_lp_pf",
-                  "illumination_milp")
+                  "illumination_milp", "power_maxmin", "bandwidth_pf")
 
 
 def registry() -> dict[str, _Entry]:

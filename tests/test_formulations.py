@@ -217,3 +217,36 @@ def test_power_maxmin_beats_equal_power():
     q, t, info = power_maxmin(s_bb, sp.csr_matrix(C), i0, np.array([0, 0, 0]))
     equal = (s_bb / (1 + C.T @ np.ones(3))).min()
     assert info.status == "optimal" and t > equal
+
+
+def test_bandwidth_pf_equals_closed_form():
+    # max sum w log(s) per beam: s_i = w_i / sum_beam w (equal shares for equal weights)
+    from lmcsn_opt.formulations.bandwidth import closed_form_shares, pf_shares
+
+    group = np.array([0, 0, 0, 1, 1, 2, 5, 5, 5, 5])
+    s, info = pf_shares(group)
+    assert info.status == "optimal"
+    # exponential-cone interior point: shares to 1e-4 (Clarabel default tolerances)
+    assert np.allclose(s, closed_form_shares(group), atol=1e-4)
+    assert np.allclose(s[:3], 1 / 3, atol=1e-4) and np.allclose(s[6:], 0.25, atol=1e-4)
+    w = np.array([1, 2, 3, 1, 1, 1, 4, 3, 2, 1], dtype=float)
+    s2, _ = pf_shares(group, w)
+    assert np.allclose(s2, closed_form_shares(group, w), atol=1e-4)
+    assert np.allclose(s2[:3], [1 / 6, 2 / 6, 3 / 6], atol=1e-4)
+
+
+def test_power_allocate_bisection_equals_gp():
+    import scipy.sparse as sp
+
+    from lmcsn_opt.formulations.power import allocate
+
+    rng = np.random.default_rng(7)
+    s_bb = rng.uniform(3, 30, 6)
+    C = rng.uniform(0, 1, (6, 6))
+    np.fill_diagonal(C, 0)
+    sat = np.array([0, 0, 1, 1, 2, 2])
+    q1, t1, st1, _ = allocate(s_bb, sp.csr_matrix(C), np.zeros(6), sat, method="gp")
+    q2, t2, st2, _ = allocate(s_bb, sp.csr_matrix(C), np.zeros(6), sat, method="bisection")
+    assert st1 == "gp optimal" and st2.endswith("bisection")
+    assert t1 == pytest.approx(t2, rel=1e-4)
+    assert (q2 * s_bb / (1 + C.T @ q2)).min() == pytest.approx(t2, rel=1e-4)

@@ -1,0 +1,90 @@
+"""Schemes that refine another scheme's illumination pattern: power_maxmin and bandwidth_pf.
+
+- ``power_maxmin``: the base scheme's pattern, then per slot the max-min SINR powers of the lit target
+  beams (formulations/power.py) as Decision.power_share (background beams stay at nominal power).
+- ``bandwidth_pf``: the base scheme's pattern; inside every lit beam the band is split among the UEs
+  with data by the convex program max sum_i w_i log(s_i r_i), sum_i s_i <= 1 (formulations/bandwidth.py),
+  instead of the slot-by-slot PF scheduler.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from lmcsn_opt.config import _opt
+from lmcsn_opt.scheme import Decision, SolveInfo, register
+
+BASES = ("round_robin", "greedy", "illumination_lp", "illumination_lp_maxmin", "illumination_lp_pf")
+
+
+@dataclass(frozen=True)
+class PowerOptions:
+    base: str = _opt("illumination_lp", "Scheme whose illumination pattern gets the powers.", choices=BASES)
+    method: str = _opt("gp_then_bisection", "GP (cvxpy DGP), bisection (LP feasibility), or GP with bisection"
+                       " when the GP is not optimal.", choices=("gp", "bisection", "gp_then_bisection"))
+    max_power_share: float = _opt(2.0, "Per-beam amplifier limit, in nominal beam powers.", lo=1.0, hi=100.0)
+    coupling_floor: float = _opt(1e-2, "Couplings (SNR at nominal power) below this are folded into the fixed"
+                                 " interference at nominal power, to keep the program sparse.", lo=0.0, hi=1.0)
+
+
+@register("power_maxmin", PowerOptions)
+class PowerMaxMin:
+    """The base scheme's pattern with max-min SINR per-beam powers in every slot (geometric program, with
+    bisection as the exact fallback), under each satellite's total power budget."""
+
+    def __init__(self, cfg, options: PowerOptions):
+        from lmcsn_opt import scheme as schememod
+
+        self.cfg, self.options = cfg, options
+        self.base = schememod.make(options.base, cfg)
+
+    def decide(self, snap, state):
+        from .power import allocate, slot_instance
+
+        o = self.options
+        dec, state = self.base.decide(snap, state)
+        share = np.ones(dec.alpha.shape)
+        statuses, solve_s, objs = [], 0.0, []
+        for f in range(dec.n_slots):
+            lit = np.flatnonzero(dec.alpha[f])
+            tl, s_bb, cross, i_fixed, sat = slot_instance(snap, lit, o.coupling_floor)
+            if tl.size == 0:
+                continue
+            q, t, status, info = allocate(s_bb, cross, i_fixed, sat, o.max_power_share, method=o.method)
+            statuses.append(status)
+            solve_s += info.solve_s
+            if q is not None:
+                share[f, tl] = np.maximum(q, 0.0)
+                objs.append(t)
+        ok = all(s.endswith("optimal") or s.endswith("bisection") for s in statuses)
+        info = SolveInfo(solver="clarabel+highs", status="; ".join(sorted(set(statuses))) or "no lit beams",
+                         objective=float(np.min(objs)) if objs else np.nan, bound=float(np.min(objs)) if objs else np.nan,
+                         compile_s=dec.info.compile_s, solve_s=dec.info.solve_s + solve_s, iterations=len(statuses))
+        del ok
+        return Decision(scheme=self.name, alpha=dec.alpha, power_share=share, relaxed=dec.relaxed, info=info), state
+
+
+@dataclass(frozen=True)
+class BandwidthOptions:
+    base: str = _opt("illumination_lp", "Scheme whose illumination pattern is used.", choices=BASES)
+    solver: str = _opt("clarabel", "Exponential-cone solver for the share program.", choices=("clarabel", "scs"))
+
+
+@register("bandwidth_pf", BandwidthOptions)
+class BandwidthPF:
+    """The base scheme's pattern; inside each lit beam the band is split among the UEs with data by the
+    convex proportional-fair share program (equal shares for equal weights) instead of the PF scheduler."""
+
+    def __init__(self, cfg, options: BandwidthOptions):
+        from lmcsn_opt import scheme as schememod
+
+        self.cfg, self.options = cfg, options
+        self.base = schememod.make(options.base, cfg)
+
+    def decide(self, snap, state):
+        dec, state = self.base.decide(snap, state)
+        return dataclasses.replace(dec, scheme=self.name, in_beam="bandwidth_pf",
+                                   in_beam_solver=self.options.solver), state

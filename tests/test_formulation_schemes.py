@@ -1,0 +1,89 @@
+"""Formulations as schemes on a paper snapshot: feasible rounded patterns, recorded statuses, fallbacks."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lmcsn_opt import config, orbits, scheme, snapshot, traffic
+from lmcsn_opt.baselines.hopping import check_frame
+from lmcsn_opt.formulations import common
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def snap_cfg():
+    cfg = config.load_study(ROOT / "studies" / "opt_vs_heuristics.toml").scenario("ue100")
+    scene = snapshot.build_scene(cfg)
+    ues = traffic.drop_ues(scene)
+    eph = orbits.ephemeris_from_config(cfg, 1)
+    req, _ = traffic.required_bits(cfg, ues, traffic.initial_state(ues, cfg, 0.0), 0, 0.0)
+    snap = snapshot.build_snapshot(scene, eph, 0).with_demand(np.bincount(ues.cell, weights=req,
+                                                                          minlength=scene.n_cells))
+    return cfg, snap
+
+
+def _with(cfg, name, **opts):
+    o = dataclasses.replace(scheme.registry()[name].options(), **opts)
+    return dataclasses.replace(cfg, scheme_options={**cfg.scheme_options, name: o})
+
+
+@pytest.mark.parametrize("name", ["illumination_lp", "illumination_lp_maxmin", "illumination_lp_pf"])
+def test_lp_schemes_give_feasible_patterns_and_record_bounds(snap_cfg, name):
+    cfg, snap = snap_cfg
+    dec, _ = scheme.make(name, cfg).decide(snap, None)
+    check_frame(snap, dec.alpha)
+    assert dec.info.status == "optimal"
+    assert dec.info.objective <= dec.info.bound + 1e-6 * abs(dec.info.bound)  # rounded never beats relaxed
+    assert dec.relaxed is not None and dec.relaxed.max() <= 1.0 + 1e-9
+
+
+def test_not_installed_solver_falls_back_and_says_so(snap_cfg, monkeypatch):
+    cfg, snap = snap_cfg
+    monkeypatch.setattr(common, "installed_solvers", lambda: ("clarabel",))
+    import lmcsn_opt.formulations.illumination as il
+
+    monkeypatch.setattr(il, "installed_solvers", lambda: ("clarabel",))
+    c = _with(cfg, "illumination_lp", solver="highs")
+    dec, _ = scheme.make("illumination_lp", c).decide(snap, None)
+    assert dec.info.status == "not_installed; fallback round_robin"
+    rr, _ = scheme.make("round_robin", cfg).decide(snap, None)
+    assert np.array_equal(dec.alpha, rr.alpha)
+
+
+def test_iteration_limit_falls_back_never_reported_optimal(snap_cfg, monkeypatch):
+    cfg, snap = snap_cfg
+    import lmcsn_opt.formulations.illumination as il
+
+    real = il.solve
+    monkeypatch.setattr(il, "solve", lambda p, s, t, warm_start=False: real(p, s, t, max_iters=2))
+    dec, _ = scheme.make("illumination_lp", cfg).decide(snap, None)
+    assert "optimal" not in dec.info.status.split(";")[0] or dec.info.status.startswith("optimal_inaccurate")
+    assert dec.info.status.endswith("fallback round_robin")
+    check_frame(snap, dec.alpha)
+
+
+def test_infeasible_problem_is_recorded():
+    # a toy with a negative beam budget cannot be satisfied: the status says so
+    from formulations_toys import toy_2sat_4cell
+    from lmcsn_opt.formulations import illumination as il
+
+    data = dataclasses.replace(toy_2sat_4cell(), beams_per_sat=-1)
+    b = il.build_relaxation(data, "max_served")
+    il.set_values(b, data)
+    out = common.solve(b.problem, "clarabel", 10.0)
+    assert out.status in ("infeasible", "infeasible_inaccurate")
+
+
+def test_milp_too_large_falls_back(snap_cfg):
+    cfg, snap = snap_cfg
+    dec, _ = scheme.make("illumination_milp", cfg).decide(snap, None)
+    assert dec.info.status.startswith("too_large") and dec.info.status.endswith("fallback round_robin")
+
+
+def test_bandwidth_pf_scheme_marks_its_decision(snap_cfg):
+    cfg, snap = snap_cfg
+    c = _with(cfg, "bandwidth_pf", base="round_robin")
+    dec, _ = scheme.make("bandwidth_pf", c).decide(snap, None)
+    assert dec.in_beam == "bandwidth_pf"
