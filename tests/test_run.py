@@ -75,3 +75,28 @@ def test_unknown_scheme_is_a_clear_error(tmp_path):
     assert r.stderr.strip().splitlines() == [r.stderr.strip()]
     assert "--schemes" in r.stderr and "telepathy" in r.stderr and "round_robin" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_compare_writes_solver_tables(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "compare", str(ROOT / "studies" / "paper.toml"),
+                        "--scenario", "ue100", "--snapshots", "1", "--formulations",
+                        "illumination_lp,illumination_lp_pf", "--solvers", "clarabel,osqp", "--out", str(tmp_path),
+                        "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "solvers.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0].keys()) == ["scenario", "formulation", "solver", "snapshot", "status", "objective", "bound",
+                                    "gap", "compile_s", "solve_s", "iterations"]
+    got = {(x["formulation"], x["solver"]): x for x in rows}
+    assert got[("illumination_lp", "clarabel")]["status"] == "optimal"
+    assert 0 <= float(got[("illumination_lp", "clarabel")]["gap"]) < 0.2
+    assert got[("illumination_lp_pf", "osqp")]["status"] == "not_applicable"  # exponential cone
+    assert float(got[("illumination_lp", "clarabel")]["objective"]) <= float(got[("illumination_lp", "clarabel")]["bound"])
+    assert "success" in (tmp_path / "solvers.md").read_text() and r"\toprule" in (tmp_path / "solvers.tex").read_text()
+    assert json.loads((tmp_path / "manifest.json").read_text())["complete"] is True
+
+
+def test_solvers_lists_installed_solvers():
+    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "solvers"], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0
+    assert "clarabel" in r.stdout and "illumination_lp_pf" in r.stdout
