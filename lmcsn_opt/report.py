@@ -84,8 +84,8 @@ def kpis_latex(rows: list[dict], extras: dict | None = None) -> str:
     return "\n".join(lines)
 
 
-DECISION_HEADER = ("scenario", "scheme", "snapshot", "solver", "status", "objective", "bound", "compile_s", "solve_s",
-                   "iterations")
+DECISION_HEADER = ("scenario", "scheme", "snapshot", "solver", "status", "objective", "bound", "gap", "compile_s",
+                   "solve_s", "iterations")
 
 
 def decisions_csv(rows: list[dict]) -> str:
@@ -94,6 +94,9 @@ def decisions_csv(rows: list[dict]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(DECISION_HEADER)
     for r in rows:
+        ob, bd = r.get("objective", np.nan), r.get("bound", np.nan)
+        gap = (bd - ob) / abs(bd) if np.isfinite(ob) and np.isfinite(bd) and bd != 0 else np.nan
+        r = {**r, "gap": gap}
         w.writerow([_fmt(r[h], 6) if isinstance(r[h], float) else r[h] for h in DECISION_HEADER])
     return buf.getvalue()
 
