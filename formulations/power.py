@@ -80,16 +80,22 @@ def power_maxmin(s_bb: np.ndarray, s_cross: sp.spmatrix, i_fixed: np.ndarray, sa
     return np.asarray(q.value), float(t.value), info
 
 
-def bisection_maxmin(s_bb, s_cross, i_fixed, sat, q_max=2.0, tol=1e-7):
-    """Reference: bisection on t; for fixed t the constraints are linear in q (scipy linprog feasibility)."""
-    from scipy.optimize import linprog
-
-    n = s_bb.size
+def _lp_parts(s_cross, sat):
+    """Dense coupling C [j, b] without its diagonal, and the satellite power-budget rows A q <= b."""
     C = np.asarray(sp.csr_matrix(s_cross).toarray(), dtype=float)
     np.fill_diagonal(C, 0.0)
     sats = np.unique(sat)
     A_b = np.array([(sat == l).astype(float) for l in sats])
     b_b = np.array([float((sat == l).sum()) for l in sats])
+    return C, A_b, b_b
+
+
+def bisection_maxmin(s_bb, s_cross, i_fixed, sat, q_max=2.0, tol=1e-7):
+    """Reference: bisection on t; for fixed t the constraints are linear in q (scipy linprog feasibility)."""
+    from scipy.optimize import linprog
+
+    n = s_bb.size
+    C, A_b, b_b = _lp_parts(s_cross, sat)
 
     def feasible(t):
         # t (1 + I_b + sum_j C_jb q_j) - s_bb q_b <= 0
@@ -147,11 +153,7 @@ def _feasible_q(t, s_bb, s_cross, i_fixed, sat, q_max):
     from scipy.optimize import linprog
 
     n = s_bb.size
-    C = np.asarray(sp.csr_matrix(s_cross).toarray(), dtype=float)
-    np.fill_diagonal(C, 0.0)
-    sats = np.unique(sat)
-    A_b = np.array([(sat == l).astype(float) for l in sats])
-    b_b = np.array([float((sat == l).sum()) for l in sats])
+    C, A_b, b_b = _lp_parts(s_cross, sat)
     A = t * C.T - np.diag(s_bb)
     res = linprog(np.ones(n), A_ub=np.vstack([A, A_b]), b_ub=np.concatenate([-t * (1.0 + i_fixed), b_b]),
                   bounds=[(0, q_max)] * n, method="highs")  # least total power achieving t
