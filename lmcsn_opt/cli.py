@@ -83,9 +83,12 @@ def cmd_link_budget(args) -> int:
 
 def cmd_run(args) -> int:
     import datetime as dt
+    import json
+    import os
+    import shutil
     from pathlib import Path
 
-    from . import __version__, kpi, report, runner, store
+    from . import __version__, report, runner, store
     from .scheme import scheme_names
 
     study = load_study(args.study)
@@ -103,55 +106,85 @@ def cmd_run(args) -> int:
             raise ConfigError("--schemes", args.schemes, "a non-empty comma-separated list without repeats")
     n = {name: _n_snapshots(args.snapshots if args.snapshots is not None else min(30, study.scenario(name).time.n_snapshots),
                             study.scenario(name)) for name in names}
+    workers = (os.cpu_count() or 1) if args.workers is None else args.workers
+    if workers < 1:
+        raise ConfigError("--workers", workers, "an integer >= 1")
+    if args.checkpoint_every < 1:
+        raise ConfigError("--checkpoint-every", args.checkpoint_every, "an integer >= 1")
     out = Path(args.out if args.out else Path("runs") / first.study.name)
+    study_copy = out / "study.toml"
+    if args.resume:
+        mpath = out / "manifest.json"
+        if not mpath.exists():
+            raise ConfigError("--resume", str(out), "a run directory with a manifest.json (start the run without --resume)")
+        old = json.loads(mpath.read_text())
+        if old.get("study_sha256") != study.sha256:
+            raise ConfigError("--resume", str(out), "a run of the same study: the study file changed since the run began")
+        if old.get("schemes") != schemes or old.get("scenarios") != names or old.get("snapshots_requested") != n:
+            raise ConfigError("--resume", str(out), f"the same scenarios, schemes and snapshots as the run "
+                              f"({old.get('scenarios')}, {old.get('schemes')}, {old.get('snapshots_requested')})")
+    else:
+        for sub in ("records", "state", "figures"):
+            if (out / sub).is_dir():
+                shutil.rmtree(out / sub)  # a fresh run: nothing of an earlier run may be read as data
+        (out / "run.log").unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    for old in ("kpis.csv", "kpis.md", "kpis.tex"):
-        (out / old).unlink(missing_ok=True)
-    if (out / "figures").is_dir():
-        import shutil
-
-        shutil.rmtree(out / "figures")  # figures of an earlier run must not sit beside this one's manifest
+    for old_f in ("kpis.csv", "kpis.md", "kpis.tex", "decisions.csv"):
+        (out / old_f).unlink(missing_ok=True)
+    store.atomic_write_bytes(study_copy, Path(args.study).read_bytes())
     manifest = {"study_file": str(args.study), "study_sha256": study.sha256, "seed": first.study.seed,
-                "scenarios": names, "schemes": schemes, "snapshots_requested": n, "snapshots_done": {},
+                "scenarios": names, "schemes": schemes, "control_plane": list(first.schemes.control_plane),
+                "snapshots_requested": n, "snapshots_done": {}, "workers": workers, "backend": "processes",
                 "package_version": __version__, "versions": store.versions(),
                 "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
     store.write_manifest(out, manifest)
-    rows, extras, files, timings, results, solve_rows = [], {}, [], {}, [], []
-    for name in names:
-        cfg = study.scenario(name)
-        res = runner.run_scenario(cfg, schemes, n[name], quiet=args.quiet)
-        rows += runner.kpi_rows(res)
-        for r in res.runs:
-            solve_rows += [{"scenario": name, "scheme": r.name, **row} for row in r.solves]
-            tot = kpi.summarise(kpi.unmet_capacity_total(r.records))
-            extras[(name, r.name)] = {"Unmet capacity, total over target cells": {"unit": "Mbit/s", **tot}}
-            timings[f"{name}/{r.name}"] = r.timings
-        timings[name] = res.timings
-        for cp in res.cp_runs:
-            timings[f"{name}/{cp.name}"] = {"control_plane_s": cp.time_s}
-        results.append(res)
-        manifest["snapshots_done"][name] = n[name]
-        try:
-            files += report.write_figures(out, res)
-        except ImportError:
-            print("lmcsn: warning: matplotlib is not installed; figures skipped (pip install lmcsn-opt[plots])",
-                  file=sys.stderr)
-        manifest["files"] = list(files)
-        store.write_manifest(out, manifest)
-    try:
-        if any(r.cp_runs for r in results):
-            files += report.write_study_figures(out, results)
-    except ImportError:
-        pass
-    files += report.write_tables(out, rows, extras)
-    store.atomic_write_text(out / "decisions.csv", report.decisions_csv(solve_rows))
-    files.append("decisions.csv")
-    manifest.update(files=files, timings_s=timings, complete=True,
-                    finished_utc=dt.datetime.now(dt.timezone.utc).isoformat())
+    jobs = [(str(study_copy), name, schemes, n[name], str(out), bool(args.resume), args.checkpoint_every, args.quiet)
+            for name in names]
+    if workers > 1 and len(jobs) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
+            done = list(ex.map(runner.run_chain, *zip(*jobs)))
+    else:
+        done = [runner.run_chain(*j) for j in jobs]
+    for d in done:
+        manifest["snapshots_done"][d["scenario"]] = n[d["scenario"]]
+    manifest["timings_s"] = {d["scenario"]: d["timings"] for d in done}
+    manifest["recomputed"] = [p for d in done for p in d["recomputed"]]
+    store.write_manifest(out, manifest)
+    files, rows, extras = report.regenerate(out, study, names, schemes, n)
+    manifest.update(files=files, complete=True, finished_utc=dt.datetime.now(dt.timezone.utc).isoformat())
     store.write_manifest(out, manifest)
     if not args.quiet:
         print(report.kpis_markdown(rows, extras))
-        print(f"wrote {out}/kpis.csv, kpis.md, kpis.tex, manifest.json and {len(files) - 3} figures")
+        print(f"wrote {out}/kpis.csv, kpis.md, kpis.tex, decisions.csv, manifest.json, run.log and"
+              f" {sum(f.startswith('figures/') for f in files)} figures")
+    return 0
+
+
+def cmd_report(args) -> int:
+    import datetime as dt
+    import json
+    from pathlib import Path
+
+    from . import report, store
+
+    out = Path(args.run_dir)
+    mpath = out / "manifest.json"
+    if not mpath.exists() or not (out / "study.toml").exists():
+        raise ConfigError("RUN_DIR", str(out), "a run directory written by `lmcsn run` (manifest.json, study.toml)")
+    m = json.loads(mpath.read_text())
+    study = load_study(out / "study.toml")
+    try:
+        files, rows, extras = report.regenerate(out, study, m["scenarios"], m["schemes"], m["snapshots_requested"])
+    except FileNotFoundError as exc:
+        raise ConfigError("RUN_DIR", str(out), f"a complete run store ({exc}); rerun with `lmcsn run ... --resume`") \
+            from None
+    m.update(files=files, complete=True, reported_utc=dt.datetime.now(dt.timezone.utc).isoformat())
+    store.write_manifest(out, m)
+    if not args.quiet:
+        print(report.kpis_markdown(rows, extras))
     return 0
 
 
@@ -232,7 +265,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--snapshots", type=int, default=None, help="snapshots per scenario (default 30)")
     r.add_argument("--out", default=None, help="run directory (default runs/STUDY_NAME)")
     r.add_argument("--quiet", action="store_true")
+    r.add_argument("--resume", action="store_true", help="keep valid stored snapshots, compute the rest")
+    r.add_argument("--workers", type=int, default=None, help="processes (default: all cores); one scenario each")
+    r.add_argument("--checkpoint-every", type=int, default=10, help="snapshots between state checkpoints")
     r.set_defaults(func=cmd_run)
+    rp = sub.add_parser("report", help="regenerate every table and figure of a run from its stored records")
+    rp.add_argument("run_dir")
+    rp.add_argument("--quiet", action="store_true")
+    rp.set_defaults(func=cmd_report)
     c = sub.add_parser("compare", help="formulations x solvers on the same snapshots: solvers.csv/md/tex")
     c.add_argument("study")
     c.add_argument("--scenario", default=None)

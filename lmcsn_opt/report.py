@@ -281,3 +281,36 @@ def write_figures(out: Path, result) -> list[str]:
         plt.close(fig)
         written.append(fname)
     return written
+
+
+def regenerate(out: Path, study, scenarios: list, schemes: list, n_snapshots: dict, figures: bool = True) -> list[str]:
+    """Every table and figure of a run from its stored records (no simulation): kpis.csv/md/tex,
+    decisions.csv, figures/. Returns the files written (relative to out)."""
+    from . import runner
+
+    results = runner.load_results(out, study, scenarios, schemes, n_snapshots)
+    rows, extras, solve_rows, files = [], {}, [], []
+    for res in results:
+        rows += runner.kpi_rows(res)
+        for r in res.runs:
+            solve_rows += [{"scenario": res.cfg.scenario, "scheme": r.name, **row} for row in r.solves]
+            tot = kpi.summarise(kpi.unmet_capacity_total(r.records))
+            extras[(res.cfg.scenario, r.name)] = {"Unmet capacity, total over target cells": {"unit": "Mbit/s", **tot}}
+    if figures:
+        try:
+            for res in results:
+                files += write_figures(out, res)
+            if any(r.cp_runs for r in results):
+                files += write_study_figures(out, results)
+        except ImportError:
+            import sys
+
+            print("lmcsn: warning: matplotlib is not installed; figures skipped (pip install lmcsn-opt[plots])",
+                  file=sys.stderr)
+    files += write_tables(out, rows, extras)
+    atomic_write_text(out / "decisions.csv", decisions_csv(solve_rows))
+    files.append("decisions.csv")
+    for extra in ("solvers.csv", "solvers.md", "solvers.tex"):
+        if (out / extra).exists():
+            files.append(extra)
+    return files, rows, extras

@@ -153,3 +153,143 @@ def kpi_rows(result: ScenarioResult) -> list[dict]:
             s = kpi.summarise(kpi.cp_samples(k, cp.records))
             rows.append({"scenario": result.cfg.scenario, "scheme": cp.name, "kpi": k, "unit": kpi.UNITS[k], **s})
     return rows
+
+
+# --- run store: one chain (scenario) at a time, records on disk, checkpoints, resume ------------------
+
+def _log(out_dir, text: str) -> None:
+    from pathlib import Path
+
+    p = Path(out_dir) / "run.log"
+    with open(p, "a") as f:
+        f.write(time.strftime("%Y-%m-%dT%H:%M:%S ") + text + "\n")
+
+
+def run_chain(study_path: str, scenario: str, scheme_names: list, n_snapshots: int, out_dir: str,
+              resume: bool = False, checkpoint_every: int = 10, quiet: bool = False) -> dict:
+    """Simulate one scenario into the run store: a record per (scheme, snapshot) and a checkpoint of
+    the chain's state every ``checkpoint_every`` snapshots. With ``resume``, valid records are kept and
+    the chain restarts from the latest checkpoint before the first missing or corrupt record (records
+    recomputed on the way are bit-identical and not rewritten). Returns timings and what was done."""
+    from . import store
+    from ._memory import keep_freed_memory
+    from .config import load_study
+
+    keep_freed_memory()
+    cfg = load_study(study_path).scenario(scenario)
+    cp_names = list(cfg.schemes.control_plane)
+    names = [(n, kpi.SnapshotRecord) for n in scheme_names] + [(n, mobility.CpRecord) for n in cp_names]
+    first_bad, problems = n_snapshots, []
+    if resume:
+        for k in range(n_snapshots):
+            for n, cls in names:
+                rec, why = store.read_record(store.record_path(out_dir, scenario, n, k), cls)
+                if rec is None:
+                    if why != "missing":
+                        problems.append(f"{scenario}/{n}/{k:05d}.npz {why}")
+                    first_bad = min(first_bad, k)
+            if first_bad < n_snapshots and k > first_bad + checkpoint_every:
+                break
+    else:
+        first_bad = 0
+    for p in problems:
+        msg = f"lmcsn: warning: {p}: recomputed"
+        print(msg, file=sys.stderr)
+        _log(out_dir, msg)
+    start, state = 0, None
+    if resume and first_bad > 0:
+        for j in range(first_bad - 1, -1, -1):
+            cp = store.checkpoint_path(out_dir, scenario, j)
+            if cp.exists():
+                state = store.read_checkpoint(cp)
+                if state is not None:
+                    start = j + 1
+                    break
+    t0 = time.perf_counter()
+    scene = snapshot.build_scene(cfg)
+    ues = traffic.drop_ues(scene)
+    eph = orbits.ephemeris_from_config(cfg, n_snapshots)
+    t_first = float(eph.times_s[0]) if eph.times_s.size else 0.0
+    runs = [SchemeRun(n, scheme.make(n, cfg), traffic=traffic.initial_state(ues, cfg, t_first)) for n in scheme_names]
+    cps = [CpRun(n, mobility.CpState()) for n in cp_names]
+    if state is not None:
+        for r in runs:
+            r.state, r.traffic, r.pf_avg = state["up"][r.name]
+        for c in cps:
+            c.state = state["cp"][c.name]
+    _log(out_dir, f"{scenario}: snapshots {start}..{n_snapshots - 1} (valid before {first_bad}), schemes "
+                  f"{', '.join(scheme_names + cp_names)}")
+    timings = {"setup_s": time.perf_counter() - t0, "snapshot_s": 0.0, "traffic_s": 0.0}
+    prog = Progress(n_snapshots - start, f"{scenario}", quiet)
+    for k in range(start, n_snapshots):
+        t = time.perf_counter()
+        snap = snapshot.build_snapshot(scene, eph, k)
+        timings["snapshot_s"] += time.perf_counter() - t
+        write = k >= first_bad
+        for run in runs:
+            t = time.perf_counter()
+            req, run.traffic = traffic.required_bits(cfg, ues, run.traffic, k, float(eph.times_s[k]))
+            s = snap.with_demand(np.bincount(ues.cell, weights=req, minlength=scene.n_cells))
+            timings["traffic_s"] += time.perf_counter() - t
+            t = time.perf_counter()
+            decision, run.state = run.impl.decide(s, run.state)
+            t2 = time.perf_counter()
+            res = evaluate.evaluate(s, decision, ues, req, run.pf_avg)
+            run.timings["decide_s"] += t2 - t
+            run.timings["evaluate_s"] += time.perf_counter() - t2
+            run.pf_avg = res.pf_avg_bps
+            run.traffic = traffic.after_service(run.traffic, req, res.served_bits)
+            if write:
+                store.write_record(store.record_path(out_dir, scenario, run.name, k), record_of(s, res),
+                                   {"solve": dataclasses.asdict(decision.info)})
+        for cp in cps:
+            t = time.perf_counter()
+            rec, cp.state = mobility.step(cp.name, snap, ues, cp.state, cfg)
+            cp.time_s += time.perf_counter() - t
+            if write:
+                store.write_record(store.record_path(out_dir, scenario, cp.name, k), rec)
+        if (k + 1) % checkpoint_every == 0 or k == n_snapshots - 1:
+            store.write_checkpoint(store.checkpoint_path(out_dir, scenario, k), {
+                "up": {r.name: (r.state, r.traffic, r.pf_avg) for r in runs},
+                "cp": {c.name: c.state for c in cps}})
+        prog.step()
+    timings["total_s"] = time.perf_counter() - t0
+    for r in runs:
+        timings[r.name] = r.timings
+    for c in cps:
+        timings[c.name] = {"control_plane_s": c.time_s}
+    _log(out_dir, f"{scenario}: done in {timings['total_s']:.1f} s")
+    return {"scenario": scenario, "start": start, "recomputed": problems, "timings": timings}
+
+
+def load_results(out_dir, study, scenarios: list, scheme_names: list, n_snapshots: dict) -> list:
+    """ScenarioResults rebuilt from the run store (records only; the scene is rebuilt from the study).
+    Raises FileNotFoundError naming the first missing or corrupt record."""
+    from . import store
+
+    results = []
+    for name in scenarios:
+        cfg = study.scenario(name)
+        scene = snapshot.build_scene(cfg)
+        runs, cps = [], []
+        for n in scheme_names:
+            recs, solves = [], []
+            for k in range(n_snapshots[name]):
+                p = store.record_path(out_dir, name, n, k)
+                rec, extra = store.read_record(p, kpi.SnapshotRecord)
+                if rec is None:
+                    raise FileNotFoundError(f"{p}: {extra}")
+                recs.append(rec)
+                solves.append({"snapshot": k, **extra.get("solve", {})})
+            runs.append(SchemeRun(n, None, records=recs, solves=solves))
+        for n in cfg.schemes.control_plane:
+            recs = []
+            for k in range(n_snapshots[name]):
+                p = store.record_path(out_dir, name, n, k)
+                rec, why = store.read_record(p, mobility.CpRecord)
+                if rec is None:
+                    raise FileNotFoundError(f"{p}: {why}")
+                recs.append(rec)
+            cps.append(CpRun(n, records=recs))
+        results.append(ScenarioResult(cfg, scene, None, runs, {}, cps))
+    return results

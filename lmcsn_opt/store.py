@@ -57,3 +57,85 @@ def versions() -> dict[str, str]:
         except md.PackageNotFoundError:
             out[name] = "not installed"
     return out
+
+
+# --- per-snapshot records and chain checkpoints ----------------------------------------------
+
+RECORD_SCHEMA = 1
+
+
+def record_path(out_dir: str | Path, scenario: str, scheme: str, index: int) -> Path:
+    return Path(out_dir) / "records" / scenario / scheme / f"{index:05d}.npz"
+
+
+def write_record(path: str | Path, rec, extra: dict | None = None) -> None:
+    """A SnapshotRecord or CpRecord (dataclass of arrays and scalars) as one npz, written atomically.
+    npz (zip) members carry CRC32 checksums, so truncation and bit rot are detected on read."""
+    import dataclasses
+    import io
+
+    import numpy as np
+
+    arrays = {"__schema__": np.array(RECORD_SCHEMA), "__type__": np.array(type(rec).__name__)}
+    for f in dataclasses.fields(rec):
+        arrays[f.name] = np.asarray(getattr(rec, f.name))
+    if extra:
+        arrays["__extra__"] = np.array(json.dumps(extra, default=float))
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def read_record(path: str | Path, cls):
+    """(record, extra dict) or (None, reason) for a missing, truncated or corrupt file."""
+    import dataclasses
+    import zipfile
+
+    import numpy as np
+
+    p = Path(path)
+    if not p.exists():
+        return None, "missing"
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            if int(z["__schema__"]) != RECORD_SCHEMA or str(z["__type__"]) != cls.__name__:
+                return None, "wrong schema"
+            kw = {}
+            for f in dataclasses.fields(cls):
+                a = z[f.name]
+                kw[f.name] = a.item() if a.ndim == 0 and f.name in ("index", "time_s", "delivered_bits",
+                                                                     "energy_j") else a
+            extra = json.loads(str(z["__extra__"])) if "__extra__" in z.files else {}
+        kw["index"] = int(kw["index"])
+        return cls(**kw), extra
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile) as exc:
+        return None, f"corrupt ({exc.__class__.__name__})"
+
+
+def checkpoint_path(out_dir: str | Path, scenario: str, index: int) -> Path:
+    return Path(out_dir) / "state" / scenario / f"{index:05d}.pkl"
+
+
+def write_checkpoint(path: str | Path, state) -> None:
+    """Chain state after a snapshot: sha256 header line + pickle, written atomically."""
+    import hashlib
+    import pickle
+
+    payload = pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+    atomic_write_bytes(path, hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
+
+
+def read_checkpoint(path: str | Path):
+    """The state, or None when missing or corrupt (checksum mismatch, truncation)."""
+    import hashlib
+    import pickle
+
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+        head, payload = data.split(b"\n", 1)
+        if hashlib.sha256(payload).hexdigest().encode() != head:
+            return None
+        return pickle.loads(payload)
+    except (OSError, ValueError, pickle.UnpicklingError, EOFError):
+        return None

@@ -1,0 +1,99 @@
+"""Run store: kill and resume, corrupt records, workers, changed study, report from the store."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDY = ROOT / "studies" / "paper.toml"
+
+
+def _cmd(out, *extra, study=STUDY):
+    return [sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--snapshots", "4", "--out", str(out),
+            "--quiet", "--checkpoint-every", "2", *extra]
+
+
+def _run(out, *extra, study=STUDY):
+    return subprocess.run(_cmd(out, *extra, study=study), capture_output=True, text=True, cwd=ROOT, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref")
+    r = _run(out, "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_two_workers_identical_to_one(reference, tmp_path):
+    r = _run(tmp_path, "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "kpis.csv").read_bytes() == (reference / "kpis.csv").read_bytes()
+    assert (tmp_path / "decisions.csv").read_bytes() == (reference / "decisions.csv").read_bytes()
+
+
+def test_kill_midway_then_resume_gives_the_same_kpis(reference, tmp_path):
+    p = subprocess.Popen(_cmd(tmp_path, "--workers", "1"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rec = tmp_path / "records" / "ue100" / "round_robin"
+    t0 = time.time()
+    while time.time() - t0 < 300:
+        if rec.is_dir() and len(list(rec.glob("*.npz"))) >= 3:
+            break
+        time.sleep(0.05)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    m = json.loads((tmp_path / "manifest.json").read_text())
+    assert m["complete"] is False  # a killed run never looks complete
+    assert not (tmp_path / "kpis.csv").exists()
+    r = _run(tmp_path, "--workers", "1", "--resume")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "kpis.csv").read_bytes() == (reference / "kpis.csv").read_bytes()
+    assert json.loads((tmp_path / "manifest.json").read_text())["complete"] is True
+
+
+def test_corrupt_record_is_detected_and_recomputed(reference, tmp_path):
+    import shutil
+
+    shutil.copytree(reference, tmp_path / "run")
+    out = tmp_path / "run"
+    bad = out / "records" / "ue300" / "ssb_plan_nearest" / "00002.npz"
+    data = bad.read_bytes()
+    bad.write_bytes(data[: len(data) // 3])
+    rep = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "report", str(out)], capture_output=True, text=True,
+                         cwd=ROOT)
+    assert rep.returncode == 2 and "corrupt" in rep.stderr and "Traceback" not in rep.stderr
+    r = _run(out, "--workers", "1", "--resume")
+    assert r.returncode == 0, r.stderr
+    assert "00002.npz corrupt" in r.stderr
+    assert (out / "kpis.csv").read_bytes() == (reference / "kpis.csv").read_bytes()
+
+
+def test_changed_study_refuses_resume(reference, tmp_path):
+    import shutil
+
+    shutil.copytree(reference, tmp_path / "run")
+    changed = tmp_path / "changed.toml"
+    changed.write_text(STUDY.read_text().replace("seed = 20241212", "seed = 7"))
+    r = _run(tmp_path / "run", "--resume", study=changed)
+    assert r.returncode == 2
+    assert r.stderr.strip().startswith("lmcsn: error: --resume") and "study file changed" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_report_regenerates_identical_tables(reference, tmp_path):
+    import shutil
+
+    shutil.copytree(reference, tmp_path / "run")
+    out = tmp_path / "run"
+    for f in ("kpis.csv", "kpis.md", "kpis.tex", "decisions.csv"):
+        (out / f).unlink()
+    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "report", str(out), "--quiet"], capture_output=True,
+                       text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    for f in ("kpis.csv", "kpis.md", "kpis.tex", "decisions.csv"):
+        assert (out / f).read_bytes() == (reference / f).read_bytes(), f
