@@ -109,6 +109,13 @@ def cmd_run(args) -> int:
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers
     if workers < 1:
         raise ConfigError("--workers", workers, "an integer >= 1")
+    if args.backend == "dask":
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise ConfigError("--backend", "dask", "an installed Dask: pip install 'lmcsn-opt[dask]'") from None
+    elif args.scheduler is not None:
+        raise ConfigError("--scheduler", args.scheduler, "only with --backend dask")
     if args.checkpoint_every < 1:
         raise ConfigError("--checkpoint-every", args.checkpoint_every, "an integer >= 1")
     out = Path(args.out if args.out else Path("runs") / first.study.name)
@@ -134,13 +141,15 @@ def cmd_run(args) -> int:
     store.atomic_write_bytes(study_copy, Path(args.study).read_bytes())
     manifest = {"study_file": str(args.study), "study_sha256": study.sha256, "seed": first.study.seed,
                 "scenarios": names, "schemes": schemes, "control_plane": list(first.schemes.control_plane),
-                "snapshots_requested": n, "snapshots_done": {}, "workers": workers, "backend": "processes",
+                "snapshots_requested": n, "snapshots_done": {}, "workers": workers, "backend": args.backend,
                 "package_version": __version__, "versions": store.versions(),
                 "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
     store.write_manifest(out, manifest)
     jobs = [(str(study_copy), name, schemes, n[name], str(out), bool(args.resume), args.checkpoint_every, args.quiet)
             for name in names]
-    if workers > 1 and len(jobs) > 1:
+    if args.backend == "dask":
+        done = runner.run_dask(jobs, args.scheduler, workers)
+    elif workers > 1 and len(jobs) > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
@@ -268,6 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resume", action="store_true", help="keep valid stored snapshots, compute the rest")
     r.add_argument("--workers", type=int, default=None, help="processes (default: all cores); one scenario each")
     r.add_argument("--checkpoint-every", type=int, default=10, help="snapshots between state checkpoints")
+    r.add_argument("--backend", choices=("processes", "dask"), default="processes",
+                   help="local process pool, or Dask distributed (optional extra lmcsn-opt[dask])")
+    r.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster)")
     r.set_defaults(func=cmd_run)
     rp = sub.add_parser("report", help="regenerate every table and figure of a run from its stored records")
     rp.add_argument("run_dir")

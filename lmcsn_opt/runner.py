@@ -293,3 +293,19 @@ def load_results(out_dir, study, scenarios: list, scheme_names: list, n_snapshot
             cps.append(CpRun(n, records=recs))
         results.append(ScenarioResult(cfg, scene, None, runs, {}, cps))
     return results
+
+
+def run_dask(jobs: list, scheduler: str | None, workers: int) -> list:
+    """Run the chains on a Dask cluster: the scheduler at ``scheduler``, or a LocalCluster of
+    ``workers`` single-threaded worker processes. The chains write to the shared run directory, so
+    the workers must see the same file system (a LocalCluster does; on a cluster, a shared volume)."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        with Client(scheduler) as client:
+            futures = client.map(run_chain, *zip(*jobs), pure=False)
+            return client.gather(futures)
+    with LocalCluster(n_workers=min(workers, max(len(jobs), 1)), threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        futures = client.map(run_chain, *zip(*jobs), pure=False)
+        return client.gather(futures)

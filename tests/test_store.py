@@ -97,3 +97,16 @@ def test_report_regenerates_identical_tables(reference, tmp_path):
     assert r.returncode == 0, r.stderr
     for f in ("kpis.csv", "kpis.md", "kpis.tex", "decisions.csv"):
         assert (out / f).read_bytes() == (reference / f).read_bytes(), f
+
+
+def test_dask_local_cluster_identical(reference, tmp_path):
+    pytest.importorskip("distributed")
+    r = _run(tmp_path, "--workers", "2", "--backend", "dask")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "kpis.csv").read_bytes() == (reference / "kpis.csv").read_bytes()
+    assert json.loads((tmp_path / "manifest.json").read_text())["backend"] == "dask"
+
+
+def test_scheduler_without_dask_backend_is_an_error(tmp_path):
+    r = _run(tmp_path, "--scheduler", "tcp://127.0.0.1:8786")
+    assert r.returncode == 2 and "--scheduler" in r.stderr and "Traceback" not in r.stderr
