@@ -42,14 +42,19 @@ def main():
     wd, md, kd = _run(n, "--workers", "2", "--backend", "dask")
     chain = {s: t["total_s"] for s, t in m1["timings_s"].items()}
     per_snap = sum(chain.values()) / (2 * n)
-    lines = [f"Reference study, 2 scenarios x {n} snapshots, round robin + PF + both control-plane schemes"
-             f" (wall clock of the whole `lmcsn run`, including start-up, the two chains and the report):", "",
-             "| backend | wall (s) | speed-up | kpis.csv identical to 1 worker |", "|---|---|---|---|",
-             f"| 1 worker | {w1:.1f} | 1.00 | - |",
-             f"| 2 worker processes | {w2:.1f} | {w1 / w2:.2f} | {k2 == k1} |",
-             f"| Dask LocalCluster, 2 workers | {wd:.1f} | {w1 / wd:.2f} | {kd == k1} |", "",
+    s1, s2, sd = m1["simulate_wall_s"], m2["simulate_wall_s"], md["simulate_wall_s"]
+    lines = [f"Reference study, 2 scenarios x {n} snapshots, round robin + PF + both control-plane schemes."
+             " Simulation = the two chains (what runs in parallel); whole run = start-up + simulation + the"
+             " report (tables and figures from the store, sequential):", "",
+             "| backend | simulation (s) | speed-up | whole run (s) | speed-up | kpis.csv identical to 1 worker |",
+             "|---|---|---|---|---|---|",
+             f"| 1 worker | {s1:.1f} | 1.00 | {w1:.1f} | 1.00 | - |",
+             f"| 2 worker processes | {s2:.1f} | {s1 / s2:.2f} | {w2:.1f} | {w1 / w2:.2f} | {k2 == k1} |",
+             f"| Dask LocalCluster, 2 workers | {sd:.1f} | {s1 / sd:.2f} | {wd:.1f} | {w1 / wd:.2f} | {kd == k1} |", "",
+             f"The two chains are unequal (ue300 carries three times the UEs of ue100), so 2 workers cannot"
+             f" beat (ue100 + ue300) / ue300 = {sum(m1['timings_s'][s]['total_s'] for s in m1['timings_s']) / max(m1['timings_s'][s]['total_s'] for s in m1['timings_s']):.2f}x on this study.", "",
              f"Work per snapshot and scenario (1 worker): {per_snap:.2f} s. Dask overhead against the process pool:"
-             f" {(wd - w2) / (2 * n):.3f} s per snapshot ({(wd - w2) / (2 * n) / per_snap:.1%} of a snapshot's"
+             f" {(sd - s2) / (2 * n):.3f} s per snapshot ({(sd - s2) / (2 * n) / per_snap:.1%} of a snapshot's"
              f" work; the LocalCluster start-up is most of it).", ""]
     # estimate for the full study on a 64-core cluster, from measured costs
     # (docs/PERFORMANCE.md: snapshot 0.32 s, RR decide+evaluate 0.58 s, control plane 0.31 s per snapshot;

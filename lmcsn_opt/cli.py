@@ -147,6 +147,10 @@ def cmd_run(args) -> int:
     store.write_manifest(out, manifest)
     jobs = [(str(study_copy), name, schemes, n[name], str(out), bool(args.resume), args.checkpoint_every, args.quiet)
             for name in names]
+    t_sim = __import__("time").perf_counter()
+    if workers > 1:
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")  # one BLAS thread per worker process: no oversubscription
     if args.backend == "dask":
         done = runner.run_dask(jobs, args.scheduler, workers)
     elif workers > 1 and len(jobs) > 1:
@@ -160,10 +164,13 @@ def cmd_run(args) -> int:
     for d in done:
         manifest["snapshots_done"][d["scenario"]] = n[d["scenario"]]
     manifest["timings_s"] = {d["scenario"]: d["timings"] for d in done}
+    manifest["simulate_wall_s"] = __import__("time").perf_counter() - t_sim
     manifest["recomputed"] = [p for d in done for p in d["recomputed"]]
     store.write_manifest(out, manifest)
+    t_rep = __import__("time").perf_counter()
     files, rows, extras = report.regenerate(out, study, names, schemes, n)
-    manifest.update(files=files, complete=True, finished_utc=dt.datetime.now(dt.timezone.utc).isoformat())
+    manifest.update(files=files, complete=True, finished_utc=dt.datetime.now(dt.timezone.utc).isoformat(),
+                    report_wall_s=__import__("time").perf_counter() - t_rep)
     store.write_manifest(out, manifest)
     if not args.quiet:
         print(report.kpis_markdown(rows, extras))

@@ -292,6 +292,7 @@ class Config:
     kpi: KpiSection = field(default_factory=KpiSection)
     mobility: MobilitySection = field(default_factory=MobilitySection)
     scheme_options: dict = field(default_factory=dict)  # scheme name -> its options dataclass
+    grid: tuple = ()  # ((key, value), ...) of a sweep point ("section.key" or "seed"); () outside sweeps
 
     @property
     def raan_spread_deg(self) -> float:
@@ -446,7 +447,7 @@ def _resolve(raw: dict, base: Config | None, scenario: str, prefix: str) -> Conf
             continue
         if name not in SECTIONS:
             raise ConfigError(f"{prefix}{name}", sub if not isinstance(sub, dict) else "[table]",
-                              "a known section: " + ", ".join(list(SECTIONS) + ["scheme_options", "scenarios"]))
+                              "a known section: " + ", ".join(list(SECTIONS) + ["scheme_options", "scenarios", "sweep"]))
         updates[name] = _build_section(name, SECTIONS[name], getattr(cfg, name), sub, prefix)
     cfg = dataclasses.replace(cfg, scenario=scenario, **updates)
     _cross_checks(cfg, prefix)
@@ -460,6 +461,7 @@ def parse_study(text: str, path: str = "<string>") -> Study:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, "TOML", f"valid TOML ({exc})") from None
     scen_raw = raw.pop("scenarios", None)
+    sweep_raw = raw.pop("sweep", None)
     base = _resolve(raw, None, "default", "")
     scenarios: dict[str, Config] = {}
     if scen_raw is None:
@@ -471,7 +473,46 @@ def parse_study(text: str, path: str = "<string>") -> Study:
             if not isinstance(over, dict):
                 raise ConfigError(f"scenarios.{name}", over, "a table of section overrides")
             scenarios[name] = _resolve(over, base, name, f"scenarios.{name}.")
+    if sweep_raw is not None:
+        scenarios = _sweep(sweep_raw, scenarios)
     return Study(path=path, sha256=hashlib.sha256(text.encode()).hexdigest(), scenarios=scenarios)
+
+
+def _sweep(raw: Any, scenarios: dict) -> dict:
+    """[sweep]: "section.key" = [values] and seeds = [...]: every scenario times every grid point; the
+    scenario of a point is named BASE__key=value__...__seed=S (file-system safe)."""
+    import itertools
+
+    if not isinstance(raw, dict) or not raw:
+        raise ConfigError("sweep", raw, 'a table of "section.key" = [values] (and seeds = [...])')
+    axes = []
+    for key, vals in raw.items():
+        if not isinstance(vals, list) or not vals:
+            raise ConfigError(f"sweep.{key}", vals, "a non-empty list of values")
+        if key == "seeds":
+            axes.append(("seed", vals))
+            continue
+        sec, _, k = key.partition(".")
+        if sec not in SECTIONS or not k:
+            raise ConfigError(f"sweep.{key}", vals, '"section.key" of a known section: ' + ", ".join(SECTIONS))
+        axes.append((key, vals))
+    out = {}
+    for name, cfg in scenarios.items():
+        for combo in itertools.product(*[v for _, v in axes]):
+            over: dict = {}
+            grid = []
+            for (key, _), val in zip(axes, combo):
+                if key == "seed":
+                    over.setdefault("study", {})["seed"] = val
+                    grid.append(("seed", val))
+                else:
+                    sec, _, k = key.partition(".")
+                    over.setdefault(sec, {})[k] = val
+                    grid.append((key, val))
+            label = "__".join([name] + [f"{k.split('.')[-1]}={v}" for k, v in grid])
+            point = _resolve(over, cfg, label, "sweep.")
+            out[label] = dataclasses.replace(point, grid=tuple(grid))
+    return out
 
 
 def load_study(path: str | Path) -> Study:

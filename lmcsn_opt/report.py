@@ -31,13 +31,52 @@ def _fmt(x, digits=4) -> str:
     return f"{x:.{digits}g}"
 
 
+def seed_ci(rows: list[dict], level: float = 0.95) -> list[tuple[float, float]]:
+    """Student-t confidence interval of the mean across seeds, per row: rows that differ only in the
+    seed (same base scenario, other grid values, scheme and KPI) form a group; fewer than 2 seeds: nan."""
+    from scipy.stats import t as student_t
+
+    def key(r):
+        g = r.get("grid") or {}
+        base = r["scenario"].split("__")[0]
+        return (base, tuple((k, v) for k, v in g.items() if k != "seed"), r["scheme"], r["kpi"])
+
+    groups: dict = {}
+    for i, r in enumerate(rows):
+        if "seed" in (r.get("grid") or {}):
+            groups.setdefault(key(r), []).append(i)
+    out = [(np.nan, np.nan)] * len(rows)
+    for idx in groups.values():
+        m = np.array([rows[i]["mean"] for i in idx], dtype=float)
+        m = m[np.isfinite(m)]
+        if m.size < 2:
+            continue
+        half = student_t.ppf(0.5 + level / 2, m.size - 1) * m.std(ddof=1) / np.sqrt(m.size)
+        for i in idx:
+            out[i] = (float(m.mean() - half), float(m.mean() + half))
+    return out
+
+
+def grid_keys(rows: list[dict]) -> list[str]:
+    keys: list[str] = []
+    for r in rows:
+        for k in (r.get("grid") or {}):
+            if k not in keys:
+                keys.append(k)
+    return keys
+
+
 def kpis_csv(rows: list[dict]) -> str:
+    """kpis.csv: scenario,scheme,kpi,unit,p5,p50,p95,mean,n, then ci_low,ci_high (95 % across seeds of a
+    sweep, nan otherwise), then one column per sweep key."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(CSV_HEADER)
-    for r in rows:
+    gk = grid_keys(rows)
+    w.writerow(list(CSV_HEADER) + ["ci_low", "ci_high"] + gk)
+    for r, (lo, hi) in zip(rows, seed_ci(rows)):
+        g = r.get("grid") or {}
         w.writerow([r["scenario"], r["scheme"], r["kpi"], r["unit"]] + [_fmt(r[k], 6) for k in ("p5", "p50", "p95", "mean")]
-                   + [r["n"]])
+                   + [r["n"], _fmt(lo, 6), _fmt(hi, 6)] + [g.get(k, "") for k in gk])
     return buf.getvalue()
 
 

@@ -147,11 +147,13 @@ def kpi_rows(result: ScenarioResult) -> list[dict]:
     for run in result.runs:
         for k in kpi.KPI_IDS:
             s = kpi.summarise(kpi.samples(k, run.records, result.cfg, area))
-            rows.append({"scenario": result.cfg.scenario, "scheme": run.name, "kpi": k, "unit": kpi.UNITS[k], **s})
+            rows.append({"scenario": result.cfg.scenario, "scheme": run.name, "kpi": k, "unit": kpi.UNITS[k], **s,
+                         "grid": dict(result.cfg.grid)})
     for cp in result.cp_runs:
         for k in kpi.CP_KPI_IDS:
             s = kpi.summarise(kpi.cp_samples(k, cp.records))
-            rows.append({"scenario": result.cfg.scenario, "scheme": cp.name, "kpi": k, "unit": kpi.UNITS[k], **s})
+            rows.append({"scenario": result.cfg.scenario, "scheme": cp.name, "kpi": k, "unit": kpi.UNITS[k], **s,
+                         "grid": dict(result.cfg.grid)})
     return rows
 
 

@@ -393,3 +393,23 @@ def test_config_markdown_lists_every_section_and_key():
     assert "| `planes` | - | `60` | an integer >= 1 and <= 1000 |" in md
     assert "| `snapshot_s` | s | `10.0` | a number > 0 |" in md
     assert '| `user_plane` | - | `["round_robin"]` |' in md
+
+
+def test_sweep_makes_one_scenario_per_grid_point():
+    s = load_study(ROOT / "studies" / "sweep_seeds.toml")
+    assert len(s.scenarios) == 6
+    c = s.scenario("ue100__beams_per_satellite=30__seed=2")
+    assert c.service_beams.beams_per_satellite == 30 and c.study.seed == 2 and c.traffic.ue_per_cell == 100
+    assert dict(c.grid) == {"service_beams.beams_per_satellite": 30, "seed": 2}
+
+
+@pytest.mark.parametrize("text, key", [
+    ('[sweep]\n"radio.carrier_ghx" = [1.0]\n', "sweep.radio.carrier_ghx"),
+    ('[sweep]\n"radio.carrier_ghz" = 3.0\n', "sweep.radio.carrier_ghz"),
+    ('[sweep]\n"nowhere.x" = [1]\n', "sweep.nowhere.x"),
+    ('[sweep]\n"service_beams.beams_per_satellite" = [0]\n', "sweep.service_beams.beams_per_satellite"),
+])
+def test_bad_sweep_is_a_config_error(text, key):
+    with pytest.raises(ConfigError) as e:
+        parse_study(text)
+    assert e.value.key == key

@@ -33,7 +33,8 @@ def test_every_kpi_row_present_and_finite(two_runs):
     assert ra.returncode == 0, ra.stderr
     with open(a / "kpis.csv") as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0].keys()) == ["scenario", "scheme", "kpi", "unit", "p5", "p50", "p95", "mean", "n"]
+    assert list(rows[0].keys()) == ["scenario", "scheme", "kpi", "unit", "p5", "p50", "p95", "mean", "n", "ci_low",
+                                    "ci_high"]
     for sch in ("round_robin", "greedy"):
         got = [r for r in rows if r["scheme"] == sch]
         assert [r["kpi"] for r in got] == list(KPI_IDS)

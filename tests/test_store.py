@@ -110,3 +110,27 @@ def test_dask_local_cluster_identical(reference, tmp_path):
 def test_scheduler_without_dask_backend_is_an_error(tmp_path):
     r = _run(tmp_path, "--scheduler", "tcp://127.0.0.1:8786")
     assert r.returncode == 2 and "--scheduler" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_sweep_run_has_grid_columns_and_seed_confidence_intervals(tmp_path):
+    import csv
+
+    import numpy as np
+
+    text = (ROOT / "studies" / "sweep_seeds.toml").read_text().replace("[30, 50]", "[50]").replace("[1, 2, 3]", "[1, 2]")
+    study = tmp_path / "sweep.toml"
+    study.write_text(text)
+    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--snapshots", "2", "--out",
+                        str(tmp_path / "run"), "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "run" / "kpis.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0].keys())[-4:] == ["ci_low", "ci_high", "service_beams.beams_per_satellite", "seed"]
+    assert {x["seed"] for x in rows} == {"1", "2"}
+    cov = [x for x in rows if x["kpi"] == "n_asset_coverage" and x["scheme"] == "round_robin"]
+    means = np.array([float(x["mean"]) for x in cov])
+    lo, hi = float(cov[0]["ci_low"]), float(cov[0]["ci_high"])
+    assert lo <= means.mean() <= hi  # the interval brackets the mean over the seeds
+    # t-interval by hand: mean +- t(0.975, 1) * sd / sqrt(2)
+    half = 12.706204736 * means.std(ddof=1) / np.sqrt(2)
+    assert hi - lo == pytest.approx(2 * half, rel=1e-4, abs=1e-9)
