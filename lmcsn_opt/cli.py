@@ -124,18 +124,24 @@ def cmd_run(args) -> int:
         mpath = out / "manifest.json"
         if not mpath.exists():
             raise ConfigError("--resume", str(out), "a run directory with a manifest.json (start the run without --resume)")
-        old = json.loads(mpath.read_text())
+        try:
+            old = json.loads(mpath.read_text())
+        except (OSError, ValueError):
+            raise ConfigError("--resume", str(out), "a run directory with a readable manifest.json") from None
         if old.get("study_sha256") != study.sha256:
             raise ConfigError("--resume", str(out), "a run of the same study: the study file changed since the run began")
         if old.get("schemes") != schemes or old.get("scenarios") != names or old.get("snapshots_requested") != n:
             raise ConfigError("--resume", str(out), f"the same scenarios, schemes and snapshots as the run "
                               f"({old.get('scenarios')}, {old.get('schemes')}, {old.get('snapshots_requested')})")
-    else:
+    out = out.resolve()  # workers (a Dask cluster too) may run elsewhere than the CLI's directory
+    study_copy = out / "study.toml"
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.resume:
+        store.write_manifest(out, {"study_sha256": study.sha256, "complete": False})  # before deleting anything
         for sub in ("records", "state", "figures"):
             if (out / sub).is_dir():
                 shutil.rmtree(out / sub)  # a fresh run: nothing of an earlier run may be read as data
         (out / "run.log").unlink(missing_ok=True)
-    out.mkdir(parents=True, exist_ok=True)
     for old_f in ("kpis.csv", "kpis.md", "kpis.tex", "decisions.csv"):
         (out / old_f).unlink(missing_ok=True)
     store.atomic_write_bytes(study_copy, Path(args.study).read_bytes())
@@ -190,8 +196,13 @@ def cmd_report(args) -> int:
     mpath = out / "manifest.json"
     if not mpath.exists() or not (out / "study.toml").exists():
         raise ConfigError("RUN_DIR", str(out), "a run directory written by `lmcsn run` (manifest.json, study.toml)")
-    m = json.loads(mpath.read_text())
+    try:
+        m = json.loads(mpath.read_text())
+    except ValueError:
+        raise ConfigError("RUN_DIR", str(out), "a run directory with a readable manifest.json") from None
     study = load_study(out / "study.toml")
+    if study.sha256 != m.get("study_sha256"):
+        raise ConfigError("RUN_DIR", str(out), "a run whose study.toml is the one it ran (it was edited since)")
     try:
         files, rows, extras = report.regenerate(out, study, m["scenarios"], m["schemes"], m["snapshots_requested"])
     except FileNotFoundError as exc:

@@ -21,6 +21,11 @@ from pathlib import Path
 from typing import Any
 
 
+import re as _re
+
+_SAFE_NAME = _re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
+
+
 class ConfigError(ValueError):
     """A bad study: names the key, the offending value and what is allowed."""
 
@@ -293,6 +298,7 @@ class Config:
     mobility: MobilitySection = field(default_factory=MobilitySection)
     scheme_options: dict = field(default_factory=dict)  # scheme name -> its options dataclass
     grid: tuple = ()  # ((key, value), ...) of a sweep point ("section.key" or "seed"); () outside sweeps
+    sweep_base: str = ""  # the scenario a sweep point was made from ("" outside sweeps)
 
     @property
     def raan_spread_deg(self) -> float:
@@ -470,6 +476,9 @@ def parse_study(text: str, path: str = "<string>") -> Study:
         if not isinstance(scen_raw, dict) or not scen_raw:
             raise ConfigError("scenarios", scen_raw, "a non-empty table of [scenarios.NAME] tables")
         for name, over in scen_raw.items():
+            if not _SAFE_NAME.fullmatch(name) or "__" in name:
+                raise ConfigError(f"scenarios.{name}", name, "a name of letters, digits, '_', '.', '+', '-' (not"
+                                  " starting with '.', without '__'), used in file paths")
             if not isinstance(over, dict):
                 raise ConfigError(f"scenarios.{name}", over, "a table of section overrides")
             scenarios[name] = _resolve(over, base, name, f"scenarios.{name}.")
@@ -489,6 +498,12 @@ def _sweep(raw: Any, scenarios: dict) -> dict:
     for key, vals in raw.items():
         if not isinstance(vals, list) or not vals:
             raise ConfigError(f"sweep.{key}", vals, "a non-empty list of values")
+        for v in vals:
+            if isinstance(v, (list, dict)) or (isinstance(v, str) and not _SAFE_NAME.fullmatch(v)):
+                raise ConfigError(f"sweep.{key}", v, "scalar values (numbers, booleans, or names of letters, digits,"
+                                  " '_', '.', '+', '-')")
+        if len(set(map(repr, vals))) != len(vals):
+            raise ConfigError(f"sweep.{key}", vals, "values without repeats")
         if key == "seeds":
             axes.append(("seed", vals))
             continue
@@ -511,7 +526,7 @@ def _sweep(raw: Any, scenarios: dict) -> dict:
                     grid.append((key, val))
             label = "__".join([name] + [f"{k.split('.')[-1]}={v}" for k, v in grid])
             point = _resolve(over, cfg, label, "sweep.")
-            out[label] = dataclasses.replace(point, grid=tuple(grid))
+            out[label] = dataclasses.replace(point, grid=tuple(grid), sweep_base=name)
     return out
 
 

@@ -38,7 +38,7 @@ def seed_ci(rows: list[dict], level: float = 0.95) -> list[tuple[float, float]]:
 
     def key(r):
         g = r.get("grid") or {}
-        base = r["scenario"].split("__")[0]
+        base = r.get("base", r["scenario"])
         return (base, tuple((k, v) for k, v in g.items() if k != "seed"), r["scheme"], r["kpi"])
 
     groups: dict = {}

@@ -148,12 +148,12 @@ def kpi_rows(result: ScenarioResult) -> list[dict]:
         for k in kpi.KPI_IDS:
             s = kpi.summarise(kpi.samples(k, run.records, result.cfg, area))
             rows.append({"scenario": result.cfg.scenario, "scheme": run.name, "kpi": k, "unit": kpi.UNITS[k], **s,
-                         "grid": dict(result.cfg.grid)})
+                         "grid": dict(result.cfg.grid), "base": result.cfg.sweep_base or result.cfg.scenario})
     for cp in result.cp_runs:
         for k in kpi.CP_KPI_IDS:
             s = kpi.summarise(kpi.cp_samples(k, cp.records))
             rows.append({"scenario": result.cfg.scenario, "scheme": cp.name, "kpi": k, "unit": kpi.UNITS[k], **s,
-                         "grid": dict(result.cfg.grid)})
+                         "grid": dict(result.cfg.grid), "base": result.cfg.sweep_base or result.cfg.scenario})
     return rows
 
 
@@ -190,8 +190,6 @@ def run_chain(study_path: str, scenario: str, scheme_names: list, n_snapshots: i
                     if why != "missing":
                         problems.append(f"{scenario}/{n}/{k:05d}.npz {why}")
                     first_bad = min(first_bad, k)
-            if first_bad < n_snapshots and k > first_bad + checkpoint_every:
-                break
     else:
         first_bad = 0
     for p in problems:
@@ -254,6 +252,9 @@ def run_chain(study_path: str, scenario: str, scheme_names: list, n_snapshots: i
             store.write_checkpoint(store.checkpoint_path(out_dir, scenario, k), {
                 "up": {r.name: (r.state, r.traffic, r.pf_avg) for r in runs},
                 "cp": {c.name: c.state for c in cps}})
+            # keep the two newest checkpoints (about 28 MB each for ue300)
+            for old_ck in sorted(store.checkpoint_path(out_dir, scenario, 0).parent.glob("*.pkl"))[:-2]:
+                old_ck.unlink(missing_ok=True)
         prog.step()
     timings["total_s"] = time.perf_counter() - t0
     for r in runs:

@@ -70,7 +70,7 @@ def record_path(out_dir: str | Path, scenario: str, scheme: str, index: int) -> 
 
 def write_record(path: str | Path, rec, extra: dict | None = None) -> None:
     """A SnapshotRecord or CpRecord (dataclass of arrays and scalars) as one npz, written atomically.
-    npz (zip) members carry CRC32 checksums, so truncation and bit rot are detected on read."""
+    npz (zip) members carry CRC32 checksums; read_record tests every one before reading."""
     import dataclasses
     import io
 
@@ -97,6 +97,10 @@ def read_record(path: str | Path, cls):
     if not p.exists():
         return None, "missing"
     try:
+        with zipfile.ZipFile(p) as zf:  # CRC of every member, headers included, before trusting any of it
+            bad = zf.testzip()
+        if bad is not None:
+            return None, f"corrupt (CRC of {bad})"
         with np.load(p, allow_pickle=False) as z:
             if int(z["__schema__"]) != RECORD_SCHEMA or str(z["__type__"]) != cls.__name__:
                 return None, "wrong schema"
@@ -108,7 +112,7 @@ def read_record(path: str | Path, cls):
             extra = json.loads(str(z["__extra__"])) if "__extra__" in z.files else {}
         kw["index"] = int(kw["index"])
         return cls(**kw), extra
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile) as exc:
+    except Exception as exc:  # any failure to decode is corruption, never data
         return None, f"corrupt ({exc.__class__.__name__})"
 
 
@@ -137,5 +141,5 @@ def read_checkpoint(path: str | Path):
         if hashlib.sha256(payload).hexdigest().encode() != head:
             return None
         return pickle.loads(payload)
-    except (OSError, ValueError, pickle.UnpicklingError, EOFError):
+    except Exception:
         return None

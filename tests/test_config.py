@@ -413,3 +413,15 @@ def test_bad_sweep_is_a_config_error(text, key):
     with pytest.raises(ConfigError) as e:
         parse_study(text)
     assert e.value.key == key
+
+
+@pytest.mark.parametrize("text, key", [
+    ('[scenarios."../evil".traffic]\nue_per_cell = 1\n', "scenarios.../evil"),
+    ('[scenarios."a__b".traffic]\nue_per_cell = 1\n', "scenarios.a__b"),
+    ('[sweep]\nseeds = [1, 1, 2]\n', "sweep.seeds"),
+    ('[sweep]\n"schemes.control_plane" = [["nearest"]]\n', "sweep.schemes.control_plane"),
+])
+def test_unsafe_scenario_names_and_sweeps_rejected(text, key):
+    with pytest.raises(ConfigError) as e:
+        parse_study(text)
+    assert e.value.key == key

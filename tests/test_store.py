@@ -134,3 +134,28 @@ def test_sweep_run_has_grid_columns_and_seed_confidence_intervals(tmp_path):
     # t-interval by hand: mean +- t(0.975, 1) * sd / sqrt(2)
     half = 12.706204736 * means.std(ddof=1) / np.sqrt(2)
     assert hi - lo == pytest.approx(2 * half, rel=5e-3, abs=1e-6)  # kpis.csv keeps 6 significant digits
+
+
+def test_flipped_bits_in_a_record_are_never_read_as_data(tmp_path):
+    import numpy as np
+
+    from lmcsn_opt import kpi, store
+
+    n = 7
+    rec = kpi.SnapshotRecord(index=3, time_s=30.0, n_asset=np.arange(n), cell_required_bps=np.ones(n),
+                             cell_offered_bps=np.ones(n), lit_share=np.full(n, 0.5), ue_rate_bps=np.ones(5, np.float32),
+                             delivered_bits=1.0, energy_j=2.0, serving_delay_s=np.ones(n), nearest_delay_s=np.ones(n),
+                             hop_wait_slots=np.zeros(n))
+    p = tmp_path / "r.npz"
+    store.write_record(p, rec)
+    good = p.read_bytes()
+    ok, _ = store.read_record(p, kpi.SnapshotRecord)
+    assert ok is not None and np.array_equal(ok.n_asset, rec.n_asset)
+    rng = np.random.default_rng(0)
+    for pos in rng.choice(len(good), 300, replace=False):
+        bad = bytearray(good)
+        bad[pos] ^= 1 << int(rng.integers(8))
+        p.write_bytes(bytes(bad))
+        got, why = store.read_record(p, kpi.SnapshotRecord)
+        if got is not None:  # a flip in a part the zip format ignores: the data must then be intact
+            assert np.array_equal(got.n_asset, rec.n_asset) and np.array_equal(got.lit_share, rec.lit_share)
