@@ -322,6 +322,34 @@ def write_figures(out: Path, result) -> list[str]:
     return written
 
 
+def summary_html(out: Path, rows: list[dict], extras: dict | None, figures: list[str]) -> str:
+    """A one-page HTML summary: the KPI table of every block and every figure embedded (base64 PNG)."""
+    import base64
+    import html
+
+    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>lmcsn run summary</title>",
+             "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse;margin-bottom:1.5em}"
+             "td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}td:first-child{text-align:left}"
+             "img{max-width:48%;margin:4px}</style></head><body><h1>KPI summary</h1>"]
+    for (scen, sch), rs in _blocks(rows).items():
+        parts.append(f"<h2>{html.escape(scen)} / {html.escape(sch)}</h2><table><tr><th>KPI</th><th>unit</th>"
+                     "<th>5%</th><th>50%</th><th>95%</th><th>mean</th><th>n</th></tr>")
+        items = [(KPI_LABELS.get(r["kpi"], r["kpi"]), r) for r in rs]
+        if extras and (scen, sch) in extras:
+            items += list(extras[(scen, sch)].items())
+        for label, r in items:
+            parts.append("<tr>" + "".join(f"<td>{html.escape(str(v))}</td>" for v in
+                                          (label, r["unit"], _fmt(r["p5"]), _fmt(r["p50"]), _fmt(r["p95"]),
+                                           _fmt(r["mean"]), r["n"])) + "</tr>")
+        parts.append("</table>")
+    parts.append("<h1>Figures</h1>")
+    for f in figures:
+        data = base64.b64encode((out / f).read_bytes()).decode()
+        parts.append(f"<img alt='{html.escape(f)}' title='{html.escape(f)}' src='data:image/png;base64,{data}'>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
 def regenerate(out: Path, study, scenarios: list, schemes: list, n_snapshots: dict, figures: bool = True) -> list[str]:
     """Every table and figure of a run from its stored records (no simulation): kpis.csv/md/tex,
     decisions.csv, figures/. Returns the files written (relative to out)."""
@@ -346,9 +374,12 @@ def regenerate(out: Path, study, scenarios: list, schemes: list, n_snapshots: di
 
             print("lmcsn: warning: matplotlib is not installed; figures skipped (pip install lmcsn-opt[plots])",
                   file=sys.stderr)
+    figs = [f for f in files if f.startswith("figures/")]
     files += write_tables(out, rows, extras)
     atomic_write_text(out / "decisions.csv", decisions_csv(solve_rows))
     files.append("decisions.csv")
+    atomic_write_text(out / "summary.html", summary_html(out, rows, extras, figs))
+    files.append("summary.html")
     for extra in ("solvers.csv", "solvers.md", "solvers.tex"):
         if (out / extra).exists():
             files.append(extra)

@@ -60,6 +60,8 @@ def test_every_kpi_row_present_and_finite(two_runs):
               "figures/cdf_interruption_ue100.png", "figures/map_access_success_ue100_nearest.png",
               "figures/map_handover_failure_ue100_ssb_plan_nearest.png"):
         assert (a / f).stat().st_size > 0, f
+    page = (a / "summary.html").read_text()
+    assert page.count("data:image/png;base64,") >= 10 and "Access capacity" in page
     tex = (a / "kpis.tex").read_text()
     assert r"\toprule" in tex and r"\bottomrule" in tex and "5\\%" in tex
 
