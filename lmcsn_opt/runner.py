@@ -308,7 +308,13 @@ def run_dask(jobs: list, scheduler: str | None, workers: int) -> list:
         with Client(scheduler) as client:
             futures = client.map(run_chain, *zip(*jobs), pure=False)
             return client.gather(futures)
+    # Dask runs tasks in worker threads, whose glibc arenas would hand large arrays back to the kernel
+    # (and the nanny sets MALLOC_TRIM_THRESHOLD_ low): one arena and the same malloc settings as
+    # keep_freed_memory, one BLAS thread per worker
+    env = {"MALLOC_ARENA_MAX": "1", "MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(2**31 - 1),
+           "MALLOC_TOP_PAD_": str(256 << 20), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+           "MKL_NUM_THREADS": "1"}
     with LocalCluster(n_workers=min(workers, max(len(jobs), 1)), threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      dashboard_address=None, env=env) as cluster, Client(cluster) as client:
         futures = client.map(run_chain, *zip(*jobs), pure=False)
         return client.gather(futures)
