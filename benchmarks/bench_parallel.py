@@ -55,7 +55,8 @@ def main():
              f" beat (ue100 + ue300) / ue300 = {sum(m1['timings_s'][s]['total_s'] for s in m1['timings_s']) / max(m1['timings_s'][s]['total_s'] for s in m1['timings_s']):.2f}x on this study.", "",
              f"Work per snapshot and scenario (1 worker): {per_snap:.2f} s. Dask overhead against the process pool:"
              f" {(sd - s2) / (2 * n):.3f} s per snapshot ({(sd - s2) / (2 * n) / per_snap:.1%} of a snapshot's"
-             f" work over this {n}-snapshot run; it includes the cluster's start-up, a fixed cost).", ""]
+             f" work over this {n}-snapshot run; the LocalCluster itself starts and stops in about 1.6 s, so most of it is"
+             f" slower work inside the Dask worker processes, not yet explained).", ""]
     # estimate for the full study on a 64-core cluster, from measured costs
     # (docs/PERFORMANCE.md: snapshot 0.32 s, RR decide+evaluate 0.58 s, control plane 0.31 s per snapshot;
     #  LP schemes: decide about 2 s + evaluate 0.55 s; power_maxmin about 8 s + LP; bandwidth_pf about 2.5 s)
