@@ -97,6 +97,42 @@ class ScenarioResult:
     cp_runs: list = field(default_factory=list)  # [CpRun]
 
 
+@dataclass
+class StepRecord:
+    owner: object  # the SchemeRun or CpRun it belongs to
+    record: object  # SnapshotRecord or CpRecord
+    solve: dict | None  # SolveInfo of a user-plane decision, as a dict
+
+
+def advance(k: int, cfg, scene, ues, eph, runs, cps, timings: dict) -> list[StepRecord]:
+    """One snapshot of a chain: build it once, then every user-plane scheme (traffic, decide,
+    evaluate; its backlog, PF averages and state advance) and every control-plane scheme."""
+    t = time.perf_counter()
+    snap = snapshot.build_snapshot(scene, eph, k)
+    timings["snapshot_s"] += time.perf_counter() - t
+    out = []
+    for run in runs:
+        t = time.perf_counter()
+        req, run.traffic = traffic.required_bits(cfg, ues, run.traffic, k, float(eph.times_s[k]))
+        s = snap.with_demand(np.bincount(ues.cell, weights=req, minlength=scene.n_cells))
+        timings["traffic_s"] += time.perf_counter() - t
+        t = time.perf_counter()
+        decision, run.state = run.impl.decide(s, run.state)
+        t2 = time.perf_counter()
+        res = evaluate.evaluate(s, decision, ues, req, run.pf_avg)
+        run.timings["decide_s"] += t2 - t
+        run.timings["evaluate_s"] += time.perf_counter() - t2
+        run.pf_avg = res.pf_avg_bps
+        run.traffic = traffic.after_service(run.traffic, req, res.served_bits)
+        out.append(StepRecord(run, record_of(s, res), dataclasses.asdict(decision.info)))
+    for cp in cps:
+        t = time.perf_counter()
+        rec, cp.state = mobility.step(cp.name, snap, ues, cp.state, cfg)
+        cp.time_s += time.perf_counter() - t
+        out.append(StepRecord(cp, rec, None))
+    return out
+
+
 def run_scenario(cfg, scheme_names, n_snapshots: int, quiet: bool = False, cp_names=None) -> ScenarioResult:
     """Simulate one scenario for every user-plane scheme and every control-plane scheme
     (default: the study's schemes.control_plane) over the first n_snapshots snapshots."""
@@ -110,31 +146,10 @@ def run_scenario(cfg, scheme_names, n_snapshots: int, quiet: bool = False, cp_na
     cp_runs = [CpRun(n, mobility.CpState()) for n in (cfg.schemes.control_plane if cp_names is None else cp_names)]
     prog = Progress(n_snapshots, f"{cfg.scenario}", quiet)
     for k in range(n_snapshots):
-        t = time.perf_counter()
-        snap = snapshot.build_snapshot(scene, eph, k)
-        timings["snapshot_s"] += time.perf_counter() - t
-        for run in runs:
-            t = time.perf_counter()
-            req, run.traffic = traffic.required_bits(cfg, ues, run.traffic, k, float(eph.times_s[k]))
-            demand = np.bincount(ues.cell, weights=req, minlength=scene.n_cells)
-            s = snap.with_demand(demand)
-            timings["traffic_s"] += time.perf_counter() - t
-            t = time.perf_counter()
-            decision, run.state = run.impl.decide(s, run.state)
-            t2 = time.perf_counter()
-            res = evaluate.evaluate(s, decision, ues, req, run.pf_avg)
-            t3 = time.perf_counter()
-            run.timings["decide_s"] += t2 - t
-            run.timings["evaluate_s"] += t3 - t2
-            run.pf_avg = res.pf_avg_bps
-            run.traffic = traffic.after_service(run.traffic, req, res.served_bits)
-            run.records.append(record_of(s, res))
-            run.solves.append({"snapshot": k, **dataclasses.asdict(decision.info)})
-        for cp in cp_runs:
-            t = time.perf_counter()
-            rec, cp.state = mobility.step(cp.name, snap, ues, cp.state, cfg)
-            cp.records.append(rec)
-            cp.time_s += time.perf_counter() - t
+        for rec in advance(k, cfg, scene, ues, eph, runs, cp_runs, timings):
+            rec.owner.records.append(rec.record)
+            if rec.solve is not None:
+                rec.owner.solves.append({"snapshot": k, **rec.solve})
         prog.step()
     timings["total_s"] = time.perf_counter() - t0
     return ScenarioResult(cfg, scene, ues, runs, timings, cp_runs)
@@ -222,32 +237,11 @@ def run_chain(study_path: str, scenario: str, scheme_names: list, n_snapshots: i
     timings = {"setup_s": time.perf_counter() - t0, "snapshot_s": 0.0, "traffic_s": 0.0}
     prog = Progress(n_snapshots - start, f"{scenario}", quiet)
     for k in range(start, n_snapshots):
-        t = time.perf_counter()
-        snap = snapshot.build_snapshot(scene, eph, k)
-        timings["snapshot_s"] += time.perf_counter() - t
-        write = k >= first_bad
-        for run in runs:
-            t = time.perf_counter()
-            req, run.traffic = traffic.required_bits(cfg, ues, run.traffic, k, float(eph.times_s[k]))
-            s = snap.with_demand(np.bincount(ues.cell, weights=req, minlength=scene.n_cells))
-            timings["traffic_s"] += time.perf_counter() - t
-            t = time.perf_counter()
-            decision, run.state = run.impl.decide(s, run.state)
-            t2 = time.perf_counter()
-            res = evaluate.evaluate(s, decision, ues, req, run.pf_avg)
-            run.timings["decide_s"] += t2 - t
-            run.timings["evaluate_s"] += time.perf_counter() - t2
-            run.pf_avg = res.pf_avg_bps
-            run.traffic = traffic.after_service(run.traffic, req, res.served_bits)
-            if write:
-                store.write_record(store.record_path(out_dir, scenario, run.name, k), record_of(s, res),
-                                   {"solve": dataclasses.asdict(decision.info)})
-        for cp in cps:
-            t = time.perf_counter()
-            rec, cp.state = mobility.step(cp.name, snap, ues, cp.state, cfg)
-            cp.time_s += time.perf_counter() - t
-            if write:
-                store.write_record(store.record_path(out_dir, scenario, cp.name, k), rec)
+        recs = advance(k, cfg, scene, ues, eph, runs, cps, timings)
+        if k >= first_bad:  # records before first_bad are valid on disk (and bit-identical)
+            for r in recs:
+                store.write_record(store.record_path(out_dir, scenario, r.owner.name, k), r.record,
+                                   None if r.solve is None else {"solve": r.solve})
         if (k + 1) % checkpoint_every == 0 or k == n_snapshots - 1:
             store.write_checkpoint(store.checkpoint_path(out_dir, scenario, k), {
                 "up": {r.name: (r.state, r.traffic, r.pf_avg) for r in runs},
@@ -265,6 +259,18 @@ def run_chain(study_path: str, scenario: str, scheme_names: list, n_snapshots: i
     return {"scenario": scenario, "start": start, "recomputed": problems, "timings": timings}
 
 
+def _load_records(store, out_dir, scenario, scheme_name, cls, n):
+    recs, extras = [], []
+    for k in range(n):
+        p = store.record_path(out_dir, scenario, scheme_name, k)
+        rec, extra = store.read_record(p, cls)
+        if rec is None:
+            raise FileNotFoundError(f"{p}: {extra}")
+        recs.append(rec)
+        extras.append(extra)
+    return recs, extras
+
+
 def load_results(out_dir, study, scenarios: list, scheme_names: list, n_snapshots: dict) -> list:
     """ScenarioResults rebuilt from the run store (records only; the scene is rebuilt from the study).
     Raises FileNotFoundError naming the first missing or corrupt record."""
@@ -276,23 +282,11 @@ def load_results(out_dir, study, scenarios: list, scheme_names: list, n_snapshot
         scene = snapshot.build_scene(cfg)
         runs, cps = [], []
         for n in scheme_names:
-            recs, solves = [], []
-            for k in range(n_snapshots[name]):
-                p = store.record_path(out_dir, name, n, k)
-                rec, extra = store.read_record(p, kpi.SnapshotRecord)
-                if rec is None:
-                    raise FileNotFoundError(f"{p}: {extra}")
-                recs.append(rec)
-                solves.append({"snapshot": k, **extra.get("solve", {})})
-            runs.append(SchemeRun(n, None, records=recs, solves=solves))
+            recs, extras = _load_records(store, out_dir, name, n, kpi.SnapshotRecord, n_snapshots[name])
+            runs.append(SchemeRun(n, None, records=recs,
+                                  solves=[{"snapshot": k, **e.get("solve", {})} for k, e in enumerate(extras)]))
         for n in cfg.schemes.control_plane:
-            recs = []
-            for k in range(n_snapshots[name]):
-                p = store.record_path(out_dir, name, n, k)
-                rec, why = store.read_record(p, mobility.CpRecord)
-                if rec is None:
-                    raise FileNotFoundError(f"{p}: {why}")
-                recs.append(rec)
+            recs, _ = _load_records(store, out_dir, name, n, mobility.CpRecord, n_snapshots[name])
             cps.append(CpRun(n, records=recs))
         results.append(ScenarioResult(cfg, scene, None, runs, {}, cps))
     return results

@@ -49,7 +49,9 @@ def test_n_asset_coverage_on_equatorial_toy(threshold_db, expected):
         threshold_db = 0.5 * (snr_a[1] + snr_a[3])  # between the 5 deg and 10 deg satellites
     cfg = dataclasses.replace(cfg, cells=dataclasses.replace(cfg.cells, n_asset_threshold_db=float(threshold_db)))
     scene = snapshot.build_scene(cfg)
-    assert 1 <= scene.n_cells <= 10
+    # H3 v4: three res-4 cells have their centre within 0.3 deg of (0 N, 0 E), all inside the box
+    assert scene.n_cells == 3
+    assert np.all(np.abs(scene.cell_lat_deg) <= 0.3) and np.all(np.abs(scene.cell_lon_deg) <= 0.3)
     snap = snapshot.build_snapshot(scene, _toy_ephemeris(), 0)
     assert np.all(snap.n_asset == expected)
     # and per satellite, the simulated SSB SNR equals the closed form at every cell (0.01 dB)
