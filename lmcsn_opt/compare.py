@@ -97,11 +97,9 @@ def compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int = 150,
 
 
 def _fmt(v) -> str:
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, str):
-        return v
-    return "nan" if v is None or not np.isfinite(v) else f"{v:.6g}"
+    from .report import _fmt as fmt
+
+    return fmt(v, 6)
 
 
 def solvers_csv(rows) -> str:

@@ -24,6 +24,8 @@ KPI_LABELS = {
 
 
 def _fmt(x, digits=4) -> str:
+    if isinstance(x, str):
+        return x
     if isinstance(x, (int, np.integer)):
         return str(int(x))
     if x is None or not np.isfinite(x):
