@@ -7,9 +7,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
-import numpy as np
+# One BLAS/OpenMP thread per process unless the caller says otherwise, set before numpy loads: the work
+# is elementwise and sparse, where BLAS threads only spin (measured: docs/PERFORMANCE.md), and worker
+# processes would oversubscribe the cores.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 from .config import ConfigError, load_study
 
@@ -154,22 +161,14 @@ def cmd_run(args) -> int:
     jobs = [(str(study_copy), name, schemes, n[name], str(out), bool(args.resume), args.checkpoint_every, args.quiet)
             for name in names]
     t_sim = __import__("time").perf_counter()
-    if workers > 1:
-        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(var, "1")  # one BLAS thread per worker process: no oversubscription
     if args.backend == "dask":
         done = runner.run_dask(jobs, args.scheduler, workers)
-    elif workers > 1 and len(jobs) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
-            done = list(ex.map(runner.run_chain, *zip(*jobs)))
     else:
-        done = [runner.run_chain(*j) for j in jobs]
+        done = runner.run_local(str(study_copy), names, schemes, n, str(out), bool(args.resume),
+                                args.checkpoint_every, args.quiet, workers)
     for d in done:
         manifest["snapshots_done"][d["scenario"]] = n[d["scenario"]]
-    manifest["timings_s"] = {d["scenario"]: d["timings"] for d in done}
+    manifest["timings_s"] = {d["chain"]: d["timings"] for d in done}
     manifest["simulate_wall_s"] = __import__("time").perf_counter() - t_sim
     manifest["recomputed"] = [p for d in done for p in d["recomputed"]]
     store.write_manifest(out, manifest)
@@ -293,7 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None, help="run directory (default runs/STUDY_NAME)")
     r.add_argument("--quiet", action="store_true")
     r.add_argument("--resume", action="store_true", help="keep valid stored snapshots, compute the rest")
-    r.add_argument("--workers", type=int, default=None, help="processes (default: all cores); one scenario each")
+    r.add_argument("--workers", type=int, default=None, help="consumer processes (default: all cores): chains of schemes sharing the snapshots of one producer")
     r.add_argument("--checkpoint-every", type=int, default=10, help="snapshots between state checkpoints")
     r.add_argument("--backend", choices=("processes", "dask"), default="processes",
                    help="local process pool, or Dask distributed (optional extra lmcsn-opt[dask])")

@@ -105,16 +105,22 @@ class StepRecord:
 
 
 def advance(k: int, cfg, scene, ues, eph, runs, cps, timings: dict) -> list[StepRecord]:
-    """One snapshot of a chain: build it once, then every user-plane scheme (traffic, decide,
-    evaluate; its backlog, PF averages and state advance) and every control-plane scheme."""
+    """One snapshot of a chain: build it once, then step every scheme on it (step_schemes)."""
     t = time.perf_counter()
     snap = snapshot.build_snapshot(scene, eph, k)
     timings["snapshot_s"] += time.perf_counter() - t
+    return step_schemes(snap, k, cfg, ues, eph, runs, cps, timings)
+
+
+def step_schemes(snap, k: int, cfg, ues, eph, runs, cps, timings: dict) -> list[StepRecord]:
+    """Every user-plane scheme (traffic, decide, evaluate; its backlog, PF averages and state advance)
+    and every control-plane scheme on snapshot ``k``. Each scheme's state is its own, so any split of
+    a scenario's schemes over processes gives the same records."""
     out = []
     for run in runs:
         t = time.perf_counter()
         req, run.traffic = traffic.required_bits(cfg, ues, run.traffic, k, float(eph.times_s[k]))
-        s = snap.with_demand(np.bincount(ues.cell, weights=req, minlength=scene.n_cells))
+        s = snap.with_demand(np.bincount(ues.cell, weights=req, minlength=snap.scene.n_cells))
         timings["traffic_s"] += time.perf_counter() - t
         t = time.perf_counter()
         decision, run.state = run.impl.decide(s, run.state)
@@ -182,81 +188,162 @@ def _log(out_dir, text: str) -> None:
         f.write(time.strftime("%Y-%m-%dT%H:%M:%S ") + text + "\n")
 
 
+class StoredChain:
+    """One sequential stream of a scenario into the run store: the given user-plane and control-plane
+    schemes, their records (one per scheme and snapshot) and a checkpoint of each scheme's state every
+    ``checkpoint_every`` snapshots. With ``resume``, valid records are kept and the chain restarts
+    (``start``) from the newest checkpoint, common to its schemes, before its first missing or corrupt
+    record (records recomputed on the way are bit-identical and not rewritten). Snapshots come from
+    outside (``step(k, snap)``), so several chains can share one physical-layer snapshot."""
+
+    def __init__(self, study_path: str, scenario: str, up: list, cp: list, n_snapshots: int, out_dir: str,
+                 resume: bool = False, checkpoint_every: int = 10):
+        from . import store
+        from .config import load_study
+
+        t0 = time.perf_counter()
+        self.cfg = cfg = load_study(study_path).scenario(scenario)
+        self.scenario, self.up, self.cp = scenario, list(up), list(cp)
+        self.name = scenario + "/" + "+".join(self.up + self.cp)
+        self.n, self.out_dir, self.checkpoint_every = n_snapshots, out_dir, checkpoint_every
+        names = [(x, kpi.SnapshotRecord) for x in self.up] + [(x, mobility.CpRecord) for x in self.cp]
+        first_bad, self.problems = (n_snapshots if resume else 0), []
+        if resume:
+            for k in range(n_snapshots):
+                for x, cls in names:
+                    rec, why = store.read_record(store.record_path(out_dir, scenario, x, k), cls)
+                    if rec is None:
+                        if why != "missing":
+                            self.problems.append(f"{scenario}/{x}/{k:05d}.npz {why}")
+                        first_bad = min(first_bad, k)
+        self.first_bad = first_bad
+        for p in self.problems:
+            msg = f"lmcsn: warning: {p}: recomputed"
+            print(msg, file=sys.stderr)
+            _log(out_dir, msg)
+        start, state = 0, None
+        if resume and first_bad > 0:
+            for j in range(first_bad - 1, -1, -1):
+                got = {x: store.read_checkpoint(store.checkpoint_path(out_dir, scenario, x, j)) for x, _ in names}
+                if all(v is not None for v in got.values()):
+                    start, state = j + 1, got
+                    break
+        self.start = start
+        self.scene = snapshot.build_scene(cfg)
+        self.ues = traffic.drop_ues(self.scene)
+        self.eph = orbits.ephemeris_from_config(cfg, n_snapshots)
+        t_first = float(self.eph.times_s[0]) if self.eph.times_s.size else 0.0
+        self.runs = [SchemeRun(x, scheme.make(x, cfg), traffic=traffic.initial_state(self.ues, cfg, t_first))
+                     for x in self.up]
+        self.cps = [CpRun(x, mobility.CpState()) for x in self.cp]
+        if state is not None:
+            for r in self.runs:
+                r.state, r.traffic, r.pf_avg = state[r.name]
+            for c in self.cps:
+                c.state = state[c.name]
+        _log(out_dir, f"{self.name}: snapshots {start}..{n_snapshots - 1} (valid before {first_bad})")
+        self.timings = {"setup_s": time.perf_counter() - t0, "snapshot_s": 0.0, "traffic_s": 0.0}
+        self.t0 = t0
+
+    def step(self, k: int, snap) -> None:
+        """Snapshot k (k >= start, in order) through every scheme of the chain; records and checkpoints."""
+        from . import store
+
+        recs = step_schemes(snap, k, self.cfg, self.ues, self.eph, self.runs, self.cps, self.timings)
+        if k >= self.first_bad:  # records before first_bad are valid on disk (and bit-identical)
+            for r in recs:
+                store.write_record(store.record_path(self.out_dir, self.scenario, r.owner.name, k), r.record,
+                                   None if r.solve is None else {"solve": r.solve})
+        if (k + 1) % self.checkpoint_every == 0 or k == self.n - 1:
+            states = {r.name: (r.state, r.traffic, r.pf_avg) for r in self.runs}
+            states.update({c.name: c.state for c in self.cps})
+            for x, st in states.items():
+                store.write_checkpoint(store.checkpoint_path(self.out_dir, self.scenario, x, k), st)
+                # keep the two newest checkpoints of each scheme (about 28 MB each for ue300)
+                for old in sorted(store.checkpoint_path(self.out_dir, self.scenario, x, 0).parent.glob("*.pkl"))[:-2]:
+                    old.unlink(missing_ok=True)
+
+    def result(self) -> dict:
+        t = dict(self.timings, total_s=time.perf_counter() - self.t0)
+        for r in self.runs:
+            t[r.name] = r.timings
+        for c in self.cps:
+            t[c.name] = {"control_plane_s": c.time_s}
+        _log(self.out_dir, f"{self.name}: done in {t['total_s']:.1f} s")
+        return {"scenario": self.scenario, "chain": self.name, "start": self.start, "recomputed": self.problems,
+                "timings": t}
+
+
 def run_chain(study_path: str, scenario: str, scheme_names: list, n_snapshots: int, out_dir: str,
               resume: bool = False, checkpoint_every: int = 10, quiet: bool = False) -> dict:
-    """Simulate one scenario into the run store: a record per (scheme, snapshot) and a checkpoint of
-    the chain's state every ``checkpoint_every`` snapshots. With ``resume``, valid records are kept and
-    the chain restarts from the latest checkpoint before the first missing or corrupt record (records
-    recomputed on the way are bit-identical and not rewritten). Returns timings and what was done."""
-    from . import store
+    """Simulate one scenario (every scheme) into the run store, building its own snapshots: the unit
+    of work of the Dask backend, which needs no shared memory between workers."""
     from ._memory import keep_freed_memory
     from .config import load_study
 
     keep_freed_memory()
-    cfg = load_study(study_path).scenario(scenario)
-    cp_names = list(cfg.schemes.control_plane)
-    names = [(n, kpi.SnapshotRecord) for n in scheme_names] + [(n, mobility.CpRecord) for n in cp_names]
-    first_bad, problems = n_snapshots, []
-    if resume:
-        for k in range(n_snapshots):
-            for n, cls in names:
-                rec, why = store.read_record(store.record_path(out_dir, scenario, n, k), cls)
-                if rec is None:
-                    if why != "missing":
-                        problems.append(f"{scenario}/{n}/{k:05d}.npz {why}")
-                    first_bad = min(first_bad, k)
-    else:
-        first_bad = 0
-    for p in problems:
-        msg = f"lmcsn: warning: {p}: recomputed"
-        print(msg, file=sys.stderr)
-        _log(out_dir, msg)
-    start, state = 0, None
-    if resume and first_bad > 0:
-        for j in range(first_bad - 1, -1, -1):
-            cp = store.checkpoint_path(out_dir, scenario, j)
-            if cp.exists():
-                state = store.read_checkpoint(cp)
-                if state is not None:
-                    start = j + 1
-                    break
-    t0 = time.perf_counter()
-    scene = snapshot.build_scene(cfg)
-    ues = traffic.drop_ues(scene)
-    eph = orbits.ephemeris_from_config(cfg, n_snapshots)
-    t_first = float(eph.times_s[0]) if eph.times_s.size else 0.0
-    runs = [SchemeRun(n, scheme.make(n, cfg), traffic=traffic.initial_state(ues, cfg, t_first)) for n in scheme_names]
-    cps = [CpRun(n, mobility.CpState()) for n in cp_names]
-    if state is not None:
-        for r in runs:
-            r.state, r.traffic, r.pf_avg = state["up"][r.name]
-        for c in cps:
-            c.state = state["cp"][c.name]
-    _log(out_dir, f"{scenario}: snapshots {start}..{n_snapshots - 1} (valid before {first_bad}), schemes "
-                  f"{', '.join(scheme_names + cp_names)}")
-    timings = {"setup_s": time.perf_counter() - t0, "snapshot_s": 0.0, "traffic_s": 0.0}
-    prog = Progress(n_snapshots - start, f"{scenario}", quiet)
-    for k in range(start, n_snapshots):
-        recs = advance(k, cfg, scene, ues, eph, runs, cps, timings)
-        if k >= first_bad:  # records before first_bad are valid on disk (and bit-identical)
-            for r in recs:
-                store.write_record(store.record_path(out_dir, scenario, r.owner.name, k), r.record,
-                                   None if r.solve is None else {"solve": r.solve})
-        if (k + 1) % checkpoint_every == 0 or k == n_snapshots - 1:
-            store.write_checkpoint(store.checkpoint_path(out_dir, scenario, k), {
-                "up": {r.name: (r.state, r.traffic, r.pf_avg) for r in runs},
-                "cp": {c.name: c.state for c in cps}})
-            # keep the two newest checkpoints (about 28 MB each for ue300)
-            for old_ck in sorted(store.checkpoint_path(out_dir, scenario, 0).parent.glob("*.pkl"))[:-2]:
-                old_ck.unlink(missing_ok=True)
+    cp = list(load_study(study_path).scenario(scenario).schemes.control_plane)
+    chain = StoredChain(study_path, scenario, scheme_names, cp, n_snapshots, out_dir, resume, checkpoint_every)
+    prog = Progress(n_snapshots - chain.start, scenario, quiet)
+    for k in range(chain.start, n_snapshots):
+        t = time.perf_counter()
+        snap = snapshot.build_snapshot(chain.scene, chain.eph, k)
+        chain.timings["snapshot_s"] += time.perf_counter() - t
+        chain.step(k, snap)
         prog.step()
-    timings["total_s"] = time.perf_counter() - t0
-    for r in runs:
-        timings[r.name] = r.timings
-    for c in cps:
-        timings[c.name] = {"control_plane_s": c.time_s}
-    _log(out_dir, f"{scenario}: done in {timings['total_s']:.1f} s")
-    return {"scenario": scenario, "start": start, "recomputed": problems, "timings": timings}
+    return chain.result()
+
+
+def physical_key(cfg) -> str:
+    """Scenarios with the same key have bit-identical scenes' physical layers and snapshots: the sections
+    that build_scene / build_snapshot / the ephemeris read (seed and epoch, constellation, time, radio,
+    beams, area, cells, user_plane for the exclusion distance). Traffic, access, schemes, KPI and
+    mobility settings do not enter."""
+    import hashlib
+
+    parts = (cfg.study.seed, cfg.study.epoch_utc, cfg.constellation, cfg.time, cfg.radio, cfg.service_beams,
+             cfg.broadcast_beams, cfg.area, cfg.cells, cfg.user_plane)
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
+
+
+def run_local(study_path: str, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str,
+              resume: bool = False, checkpoint_every: int = 10, quiet: bool = False, workers: int = 1) -> list:
+    """Simulate the scenarios into the run store on this machine. Scenarios are grouped by physical
+    layer (physical_key): each snapshot of a group is built once and shared by all its scenarios and
+    schemes. With one worker everything runs in this process; with more, each group runs as one
+    producer process (builds the snapshots into shared memory) and up to ``workers`` consumer processes
+    (pipeline.run_group). Returns one result dict per chain."""
+    from ._memory import keep_freed_memory
+    from .config import load_study
+
+    keep_freed_memory()
+    study = load_study(study_path)
+    groups: dict = {}
+    for s in scenarios:
+        groups.setdefault((physical_key(study.scenario(s)), n_snapshots[s]), []).append(s)
+    if workers > 1:
+        from . import pipeline
+
+        return pipeline.run_groups(study_path, list(groups.values()), scheme_names, n_snapshots, out_dir, resume,
+                                   checkpoint_every, quiet, workers)
+    done = []
+    for members in groups.values():
+        n = n_snapshots[members[0]]
+        chains = [StoredChain(study_path, s, scheme_names, list(study.scenario(s).schemes.control_plane), n, out_dir,
+                              resume, checkpoint_every) for s in members]
+        k0 = min(c.start for c in chains)
+        prog = Progress(n - k0, ",".join(members), quiet)
+        for k in range(k0, n):
+            t = time.perf_counter()
+            snap = snapshot.build_snapshot(chains[0].scene, chains[0].eph, k)
+            chains[0].timings["snapshot_s"] += time.perf_counter() - t  # built once for the group
+            for c in chains:
+                if k >= c.start:
+                    c.step(k, snap if c is chains[0] else dataclasses.replace(snap, scene=c.scene))
+            del snap
+            prog.step()
+        done += [c.result() for c in chains]
+    return done
 
 
 def _load_records(store, out_dir, scenario, scheme_name, cls, n):
@@ -308,7 +395,10 @@ def run_dask(jobs: list, scheduler: str | None, workers: int) -> list:
     env = {"MALLOC_ARENA_MAX": "1", "MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(2**31 - 1),
            "MALLOC_TOP_PAD_": str(256 << 20), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
            "MKL_NUM_THREADS": "1"}
-    with LocalCluster(n_workers=min(workers, max(len(jobs), 1)), threads_per_worker=1, processes=True,
-                      dashboard_address=None, env=env) as cluster, Client(cluster) as client:
+    import dask
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}), \
+            LocalCluster(n_workers=min(workers, max(len(jobs), 1)), threads_per_worker=1, processes=True,
+                         dashboard_address=None) as cluster, Client(cluster) as client:
         futures = client.map(run_chain, *zip(*jobs), pure=False)
         return client.gather(futures)

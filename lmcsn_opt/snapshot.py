@@ -417,8 +417,10 @@ def _gain_csr(scene: Scene, groups, u, v, elem, vis, power_w, pg):
         z = sp.csr_matrix(shape, dtype=FLOAT)
         return z, z.copy()
     indices = np.concatenate(idx_parts)
-    return (sp.csr_matrix((np.concatenate(g_parts), indices, indptr), shape=shape),
-            sp.csr_matrix((np.concatenate(rx_parts), indices, indptr), shape=shape))
+    gain = sp.csr_matrix((np.concatenate(g_parts), indices, indptr), shape=shape)
+    rx = sp.csr_matrix((np.concatenate(rx_parts), indices, indptr), shape=shape)
+    rx.indices, rx.indptr = gain.indices, gain.indptr  # one copy of the common structure (pickled once too)
+    return gain, rx
 
 
 def _dirichlet_power_f32(x: np.ndarray, x0: np.ndarray, half_k: np.float32, n: int) -> np.ndarray:

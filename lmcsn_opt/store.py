@@ -116,12 +116,14 @@ def read_record(path: str | Path, cls):
         return None, f"corrupt ({exc.__class__.__name__})"
 
 
-def checkpoint_path(out_dir: str | Path, scenario: str, index: int) -> Path:
-    return Path(out_dir) / "state" / scenario / f"{index:05d}.pkl"
+def checkpoint_path(out_dir: str | Path, scenario: str, scheme: str, index: int) -> Path:
+    """One scheme's state after snapshot ``index`` (each scheme's state is its own, so chains that
+    split a scenario's schemes differently can resume from the same checkpoints)."""
+    return Path(out_dir) / "state" / scenario / scheme / f"{index:05d}.pkl"
 
 
 def write_checkpoint(path: str | Path, state) -> None:
-    """Chain state after a snapshot: sha256 header line + pickle, written atomically."""
+    """A scheme's state after a snapshot: sha256 header line + pickle, written atomically."""
     import hashlib
     import pickle
 

@@ -22,6 +22,7 @@ from . import cells as cellmod
 from . import seeds
 
 FULL_BUFFER_BITS = np.inf
+_DROP_CHUNK = 1 << 16  # UEs per chunk of the drop geometry
 
 
 @dataclass(frozen=True)
@@ -53,33 +54,40 @@ def drop_ues(scene) -> Ues:
     counts = ue_counts(scene)
     cell = np.repeat(np.arange(scene.n_cells), counts)
     n = cell.size
-    lat0, lon0 = scene.cell_lat_deg[cell], scene.cell_lon_deg[cell]
+    # every draw first (their order fixes the drop), then the geometry in chunks of UEs: the
+    # temporaries stay small and are reused, instead of fresh memory for all UEs at once
+    r_u, a_u, b_u = rng.random(n), rng.random(n), rng.random(n)
     # hexagon vertices of each cell in a local east/north plane (degrees scaled by cos(lat))
     verts = np.stack([cellmod.boundary_deg(c)[:6] if len(cellmod.boundary_deg(c)) >= 6 else
                       np.resize(cellmod.boundary_deg(c), (6, 2)) for c in scene.cells])  # [cell, 6, 2]
-    vk = verts[cell]  # [ue, 6, 2]
-    coslat = np.cos(np.deg2rad(lat0))
-    x = (vk[..., 1] - lon0[:, None]) * coslat[:, None]
-    y = vk[..., 0] - lat0[:, None]
-    # pick a triangle (centre, v_i, v_i+1) with probability proportional to its area
-    x2, y2 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
-    area = 0.5 * np.abs(x * y2 - x2 * y)
-    cum = np.cumsum(area, axis=1)
-    r = rng.random(n) * cum[:, -1]
-    tri = np.minimum(np.sum(cum < r[:, None], axis=1), 5)
-    a, b = rng.random(n), rng.random(n)
-    flip = a + b > 1
-    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
-    idx = np.arange(n)
-    px = a * x[idx, tri] + b * x2[idx, tri]
-    py = a * y[idx, tri] + b * y2[idx, tri]
-    lat = lat0 + py
-    lon = lon0 + px / coslat
-    # nearest sample point (small-angle distance in the same local plane)
-    pts = scene.point_lat_deg[cell], scene.point_lon_deg[cell]  # [ue, point]
-    dx = (pts[1] - lon[:, None]) * coslat[:, None]
-    dy = pts[0] - lat[:, None]
-    point = np.argmin(dx * dx + dy * dy, axis=1)
+    lat, lon, point = np.empty(n), np.empty(n), np.empty(n, dtype=np.intp)
+    for lo in range(0, n, _DROP_CHUNK):
+        sl = slice(lo, min(n, lo + _DROP_CHUNK))
+        c = cell[sl]
+        lat0, lon0 = scene.cell_lat_deg[c], scene.cell_lon_deg[c]
+        vk = verts[c]  # [ue, 6, 2]
+        coslat = np.cos(np.deg2rad(lat0))
+        x = (vk[..., 1] - lon0[:, None]) * coslat[:, None]
+        y = vk[..., 0] - lat0[:, None]
+        # pick a triangle (centre, v_i, v_i+1) with probability proportional to its area
+        x2, y2 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+        area = 0.5 * np.abs(x * y2 - x2 * y)
+        cum = np.cumsum(area, axis=1)
+        r = r_u[sl] * cum[:, -1]
+        tri = np.minimum(np.sum(cum < r[:, None], axis=1), 5)
+        a, b = a_u[sl], b_u[sl]
+        flip = a + b > 1
+        a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+        idx = np.arange(tri.size)
+        px = a * x[idx, tri] + b * x2[idx, tri]
+        py = a * y[idx, tri] + b * y2[idx, tri]
+        lat[sl] = lat0 + py
+        lon[sl] = lon0 + px / coslat
+        # nearest sample point (small-angle distance in the same local plane)
+        pts = scene.point_lat_deg[c], scene.point_lon_deg[c]  # [ue, point]
+        dx = (pts[1] - lon[sl][:, None]) * coslat[:, None]
+        dy = pts[0] - lat[sl][:, None]
+        point[sl] = np.argmin(dx * dx + dy * dy, axis=1)
     return Ues(cell=cell, point=point, lat_deg=lat, lon_deg=lon, count_per_cell=counts)
 
 

@@ -37,14 +37,20 @@ def test_two_workers_identical_to_one(reference, tmp_path):
     assert (tmp_path / "decisions.csv").read_bytes() == (reference / "decisions.csv").read_bytes()
 
 
-def test_kill_midway_then_resume_gives_the_same_kpis(reference, tmp_path):
-    p = subprocess.Popen(_cmd(tmp_path, "--workers", "1"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    rec = tmp_path / "records" / "ue100" / "round_robin"
+def _start_and_wait_for_records(out, workers: str, scenario: str, n_records: int):
+    """Start a run and return its process once ``n_records`` round-robin records of ``scenario`` exist."""
+    p = subprocess.Popen(_cmd(out, "--workers", workers), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rec = out / "records" / scenario / "round_robin"
     t0 = time.time()
     while time.time() - t0 < 300:
-        if rec.is_dir() and len(list(rec.glob("*.npz"))) >= 3:
+        if rec.is_dir() and len(list(rec.glob("*.npz"))) >= n_records:
             break
         time.sleep(0.05)
+    return p
+
+
+def test_kill_midway_then_resume_gives_the_same_kpis(reference, tmp_path):
+    p = _start_and_wait_for_records(tmp_path, "1", "ue100", 3)
     p.send_signal(signal.SIGKILL)
     p.wait()
     m = json.loads((tmp_path / "manifest.json").read_text())
@@ -54,6 +60,42 @@ def test_kill_midway_then_resume_gives_the_same_kpis(reference, tmp_path):
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "kpis.csv").read_bytes() == (reference / "kpis.csv").read_bytes()
     assert json.loads((tmp_path / "manifest.json").read_text())["complete"] is True
+
+
+def _our_processes(marker: str) -> list:
+    """PIDs whose command line names ``marker`` (the run directory): the CLI and its forked children."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if marker.encode() in (d / "cmdline").read_bytes():
+                    pids.append(int(d.name))
+            except OSError:
+                pass
+    return pids
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to find the children")
+def test_kill_pipeline_midway_leaves_no_process_or_shared_memory_and_resumes(reference, tmp_path):
+    shm_before = set(Path("/dev/shm").iterdir()) if Path("/dev/shm").is_dir() else set()
+    p = _start_and_wait_for_records(tmp_path, "2", "ue300", 2)
+    assert len(_our_processes(str(tmp_path))) >= 3  # the CLI, the snapshot producer, chain processes
+    p.send_signal(signal.SIGKILL)  # the parent only: its children must notice and stop
+    p.wait()
+    t0 = time.time()
+    while _our_processes(str(tmp_path)) and time.time() - t0 < 30:
+        time.sleep(0.2)
+    assert _our_processes(str(tmp_path)) == []
+    while time.time() - t0 < 30:  # the resource tracker unlinks the shared-memory slots
+        left = (set(Path("/dev/shm").iterdir()) if Path("/dev/shm").is_dir() else set()) - shm_before
+        if not any(x.name.startswith("psm_") for x in left):
+            break
+        time.sleep(0.2)
+    assert not any(x.name.startswith("psm_") for x in left)
+    assert json.loads((tmp_path / "manifest.json").read_text())["complete"] is False
+    r = _run(tmp_path, "--workers", "2", "--resume")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "kpis.csv").read_bytes() == (reference / "kpis.csv").read_bytes()
 
 
 def test_corrupt_record_is_detected_and_recomputed(reference, tmp_path):

@@ -1,0 +1,348 @@
+"""Local multi-process execution: one snapshot producer per physical layer, chains as consumers.
+
+A scenario's user plane is sequential in time (traffic backlog, PF averages, scheme state), so the
+parallelism of a run on one machine comes from (a) building the physical-layer snapshots in their own
+process and (b) splitting the schemes of the scenarios that share that physical layer into chains
+that run side by side. A snapshot (about 290 MB for the reference study, mostly the sparse gain
+matrices) is built once and placed in a ring of shared-memory slots; every consumer maps the slot
+read-only (no copy, no pickling of the arrays: pickle protocol 5 with out-of-band buffers; only a small
+skeleton travels through a queue) and releases it when its chains are done with the snapshot. The
+slots are reused, so their pages are faulted in once per process, not once per snapshot.
+
+Results are those of the in-process run: each scheme keeps its own state, every random draw comes
+from (seed, snapshot, purpose), and a reference to a shared snapshot that outlives its step is an
+error (the slot would be overwritten), checked when the slot is released.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import io
+import multiprocessing as mp
+import os
+import pickle
+import queue
+import sys
+import time
+import traceback
+
+N_SLOTS = 3  # the producer may run two snapshots ahead of the slowest consumer
+EXTRA_PROCS = 2  # chain processes beyond the worker count: they wait for each other and the producer
+PRIORITY_AFTER, LIGHT_SHARE, LIGHT_NICE = 3, 0.7, 10  # see _lower_light_chains
+_ALIGN = 64
+_POLL_S = 1.0  # children check every second that the parent still lives
+
+
+class _Pickler(pickle.Pickler):
+    """Protocol 5, numpy buffers out of band, the scene by reference (every process has its own)."""
+
+    def __init__(self, f, scene, buffers: list):
+        super().__init__(f, protocol=5, buffer_callback=buffers.append)
+        self._scene = scene
+
+    def persistent_id(self, obj):
+        return "scene" if obj is self._scene else None
+
+
+class _Unpickler(pickle.Unpickler):
+    def __init__(self, f, scene, buffers):
+        super().__init__(f, buffers=buffers)
+        self._scene = scene
+
+    def persistent_load(self, pid):
+        if pid != "scene":
+            raise pickle.UnpicklingError(f"unknown persistent id {pid!r}")
+        return self._scene
+
+
+def write_slot(snap, scene, shm):
+    """Put a snapshot's arrays into shared memory ``shm`` (a new, larger one when it does not fit: the
+    caller unlinks the old one). Returns (shm, skeleton bytes, [(offset, nbytes)] of the buffers)."""
+    from multiprocessing import shared_memory
+
+    buffers: list = []
+    f = io.BytesIO()
+    _Pickler(f, scene, buffers).dump(snap)
+    raws = [b.raw() for b in buffers]
+    spans, off = [], 0
+    for r in raws:
+        spans.append((off, r.nbytes))
+        off += -(-r.nbytes // _ALIGN) * _ALIGN
+    if shm is None or shm.size < off:
+        shm = shared_memory.SharedMemory(create=True, size=max(_ALIGN, int(off * 1.25)))
+    buf = shm.buf
+    for (o, nb), r in zip(spans, raws):
+        buf[o:o + nb] = r
+    del buf, raws, buffers
+    return shm, f.getvalue(), spans
+
+
+def read_slot(shm, skeleton: bytes, spans, scene):
+    """The snapshot in ``shm``, its arrays read-only views of the shared memory (no copy), with
+    ``scene`` as its scene. Returns (snapshot, views); pass the views to release_views when done."""
+    import numpy as np
+
+    ro = shm.buf.toreadonly()
+    # byte arrays as the out-of-band buffers: every array unpickled from one keeps a reference to it
+    # (through its base's buffer), which release_views counts
+    views = [np.frombuffer(ro, dtype=np.uint8, count=nb, offset=o) for o, nb in spans]
+    return _Unpickler(io.BytesIO(skeleton), scene, views).load(), views + [ro]
+
+
+def release_views(views, what: str) -> None:
+    """Release the views of a slot; a reference into it still alive (a state or record that kept an
+    array of the snapshot instead of a copy) is an error, since the slot is about to be overwritten.
+    numpy arrays made from a buffer keep the view object as their base, so a view referenced from
+    anywhere but ``views`` means such an array is still alive."""
+    if _held(views):
+        gc.collect()  # a reference cycle may hold the last reference
+        if _held(views):
+            raise RuntimeError(f"a reference into shared snapshot {what} outlived its step; "
+                               "copy what a scheme state or record keeps of a snapshot")
+    for v in views:
+        if isinstance(v, memoryview):
+            v.release()
+
+
+def _held(views) -> bool:
+    # references to each view: the list, the loop variable, getrefcount's argument
+    return any(sys.getrefcount(v) > 3 for v in views if not isinstance(v, memoryview))
+
+
+def _cpu() -> dict:
+    """This process's CPU time so far (user and system, seconds), imports included."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return {"cpu_user_s": r.ru_utime, "cpu_sys_s": r.ru_stime, "minor_faults": r.ru_minflt}
+
+
+def _get(q, parent=None):
+    """Blocking get that gives up when the parent process has died (a killed run leaves no orphans)."""
+    parent = parent or mp.parent_process()
+    while True:
+        try:
+            return q.get(timeout=_POLL_S)
+        except queue.Empty:
+            if parent is not None and not parent.is_alive():
+                sys.exit(1)
+
+
+def _producer(study_path, scenario, n, feeds, releases, control, status, n_slots):
+    from . import orbits, snapshot
+    from ._memory import keep_freed_memory
+    from .config import load_study
+
+    try:
+        keep_freed_memory()
+        t0 = time.perf_counter()
+        cfg = load_study(study_path).scenario(scenario)
+        scene = snapshot.build_scene(cfg)
+        eph = orbits.ephemeris_from_config(cfg, n)
+        timings = {"setup_s": time.perf_counter() - t0, "snapshot_s": 0.0, "copy_s": 0.0, "wait_s": 0.0}
+        k0 = _get(control)
+        slots: list = [None] * n_slots
+        pending = [0] * n_slots  # consumers still holding each slot
+        n_cons = len(feeds)
+        for k in range(k0, n):
+            i = (k - k0) % n_slots
+            t = time.perf_counter()
+            while pending[i]:
+                pending[(_get(releases) - k0) % n_slots] -= 1
+            timings["wait_s"] += time.perf_counter() - t
+            t = time.perf_counter()
+            snap = snapshot.build_snapshot(scene, eph, k)
+            t1 = time.perf_counter()
+            old = slots[i]
+            slots[i], skeleton, spans = write_slot(snap, scene, old)
+            del snap
+            if old is not None and old is not slots[i]:  # released by every consumer; they re-attach by name
+                old.close()
+                old.unlink()
+            if slots[i] is not old:
+                timings["slots_created"] = timings.get("slots_created", 0) + 1
+            msg = (k, i, slots[i].name, skeleton, spans)
+            for q in feeds:
+                q.put(msg)
+            pending[i] = n_cons
+            timings["snapshot_s"] += t1 - t
+            timings["copy_s"] += time.perf_counter() - t1
+        for i in range(n_slots):
+            while pending[i]:
+                pending[(_get(releases) - k0) % n_slots] -= 1
+        for s in slots:
+            if s is not None:
+                s.close()
+                s.unlink()
+        timings["total_s"] = time.perf_counter() - t0
+        status.put(("done", "producer", dict(timings, **_cpu())))
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which stops the group
+        if not isinstance(exc, SystemExit):
+            status.put(("error", "producer", traceback.format_exc()))
+        raise
+
+
+def _consumer(cid, study_path, units, n, out_dir, resume, checkpoint_every, feed, releases, status):
+    from multiprocessing import shared_memory
+
+    from ._memory import keep_freed_memory
+    from .runner import StoredChain
+
+    try:
+        keep_freed_memory()
+        chains = [StoredChain(study_path, s, up, cp, n, out_dir, resume, checkpoint_every) for s, up, cp in units]
+        status.put(("start", cid, min(c.start for c in chains)))
+        attached: dict = {}  # slot -> SharedMemory, kept open so its pages stay mapped
+        wait_s = 0.0
+        k = -1
+        while k < n - 1:  # the producer starts at the earliest start of the group's consumers
+            t = time.perf_counter()
+            k, i, name, skeleton, spans = _get(feed)
+            wait_s += time.perf_counter() - t
+            if i not in attached or attached[i].name != name:
+                if i in attached:
+                    attached[i].close()
+                attached[i] = shared_memory.SharedMemory(name=name)
+            snap, views = read_slot(attached[i], skeleton, spans, chains[0].scene)
+            for c in chains:
+                if k >= c.start:
+                    c.step(k, snap if c is chains[0] else dataclasses.replace(snap, scene=c.scene))
+            del snap
+            release_views(views, f"{k} (chains {', '.join(c.name for c in chains)})")
+            del views
+            releases.put(k)
+            status.put(("step", cid, (k, time.process_time())))
+        for s in attached.values():
+            s.close()
+        results = [c.result() for c in chains]
+        for r in results:
+            r["timings"].update(wait_s=wait_s, **_cpu())
+        status.put(("done", cid, results))
+    except BaseException as exc:  # noqa: BLE001
+        if not isinstance(exc, SystemExit):
+            status.put(("error", cid, traceback.format_exc()))
+        raise
+
+
+def split_units(study, members: list, scheme_names: list, n_procs: int) -> list[list]:
+    """The chains of a group, spread over at most ``n_procs`` consumer processes: per scenario, one
+    chain per user-plane scheme and one for all control-plane schemes; when there are more chains than
+    processes, largest first (weight: UEs per cell) onto the least loaded process."""
+    units = []
+    for s in members:
+        cfg = study.scenario(s)
+        w = float(cfg.traffic.ue_per_cell)
+        units += [(w, (s, [x], [])) for x in scheme_names]
+        if cfg.schemes.control_plane:
+            units.append((w, (s, [], list(cfg.schemes.control_plane))))
+    n_procs = max(1, min(n_procs, len(units)))
+    procs: list = [[0.0, []] for _ in range(n_procs)]
+    for w, u in sorted(units, key=lambda x: -x[0]):
+        p = min(procs, key=lambda x: x[0])
+        p[0] += w
+        p[1].append(u)
+    return [p[1] for p in procs if p[1]]
+
+
+def _lower_light_chains(children, cpu: dict) -> bool:
+    """The run lasts as long as its costliest chain process (the critical path; the others wait for it
+    through the ring), so once the processes' CPU per snapshot is measured, those that need less than
+    LIGHT_SHARE of the costliest get a lower scheduling priority (nice +LIGHT_NICE): they then run on
+    the time the critical one leaves, instead of taking turns with it. The producer keeps its priority
+    (everyone waits for it); results do not depend on scheduling."""
+    if not hasattr(os, "setpriority"):
+        return True
+    rate = {c: (v[-1] - v[0]) / (len(v) - 1) for c, v in cpu.items()}
+    top = max(rate.values())
+    for c, r in rate.items():
+        if r < LIGHT_SHARE * top:
+            try:
+                os.setpriority(os.PRIO_PROCESS, children[c].pid, LIGHT_NICE)
+            except OSError:
+                pass
+    return True
+
+
+def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_every, quiet, n_procs) -> list:
+    """One physical-layer group: a producer and its consumer processes. Returns the chains' results
+    (plus the producer's timings under the chain name "<scenarios>/snapshots"). A failing or killed
+    child stops the whole group with a RuntimeError naming it."""
+    from .config import load_study
+    from .runner import Progress
+
+    study = load_study(study_path)
+    procs_units = split_units(study, members, scheme_names, n_procs)
+    # fork where there is one: the children start with this process's imports instead of redoing them
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()  # one tracker for the group: it unlinks the slots if all of it dies
+    status, releases, control = ctx.Queue(), ctx.Queue(), ctx.Queue()
+    feeds = [ctx.Queue() for _ in procs_units]
+    children = {"producer": ctx.Process(target=_producer, name="lmcsn-snapshots", daemon=True,
+                                        args=(study_path, members[0], n, feeds, releases, control, status, N_SLOTS))}
+    for cid, units in enumerate(procs_units):
+        children[cid] = ctx.Process(target=_consumer, name=f"lmcsn-chains-{cid}", daemon=True,
+                                    args=(cid, study_path, units, n, out_dir, resume, checkpoint_every, feeds[cid],
+                                          releases, status))
+    for p in children.values():
+        p.start()
+    starts, done_k, results, prod = {}, {}, [], None
+    cpu: dict = {}  # consumer -> its CPU time after each snapshot
+    reniced = False
+    prog = None
+    finished: set = set()
+    try:
+        while len(finished) < len(children):
+            try:
+                kind, who, payload = status.get(timeout=0.5)
+            except queue.Empty:
+                for who_, p in children.items():
+                    if who_ not in finished and not p.is_alive():
+                        raise RuntimeError(f"{p.name} ({','.join(members)}) exited with code {p.exitcode}")
+                continue
+            if kind == "error":
+                raise RuntimeError(f"{children[who].name} ({','.join(members)}) failed:\n{payload}")
+            if kind == "start":
+                starts[who] = payload
+                if len(starts) == len(procs_units):
+                    k0 = min(starts.values())
+                    control.put(k0)
+                    prog = Progress(n - k0, ",".join(members), quiet)
+                    done_k = {c: k0 - 1 for c in starts}
+            elif kind == "step":
+                before = min(done_k.values())
+                k_done, cpu_s = payload
+                done_k[who] = k_done
+                if min(done_k.values()) > before:
+                    prog.step(min(done_k.values()) - before)
+                cpu.setdefault(who, []).append(cpu_s)
+                if not reniced and len(cpu) == len(procs_units) and all(len(v) > PRIORITY_AFTER for v in cpu.values()):
+                    reniced = _lower_light_chains(children, cpu)
+            elif kind == "done":
+                finished.add(who)
+                if who == "producer":
+                    prod = payload
+                else:
+                    results += payload
+        for p in children.values():
+            p.join()
+    finally:
+        for p in children.values():
+            if p.is_alive():
+                p.terminate()
+                p.join()
+    results.append({"scenario": members[0], "chain": ",".join(members) + "/snapshots", "start": min(starts.values()),
+                    "recomputed": [], "timings": prod})
+    return results
+
+
+def run_groups(study_path, groups, scheme_names, n_snapshots, out_dir, resume, checkpoint_every, quiet,
+               workers) -> list:
+    """The physical-layer groups of a run, one after another, each on ``workers`` consumer processes."""
+    done = []
+    for members in groups:
+        done += run_group(study_path, members, scheme_names, n_snapshots[members[0]], out_dir, resume,
+                          checkpoint_every, quiet, workers + EXTRA_PROCS)
+    return done
