@@ -1,78 +1,121 @@
 """Parallel and distributed execution (issue: runs at scale).
 
-Run:  python benchmarks/bench_parallel.py [--snapshots 40] [--write]
-Measures the reference study (both scenarios, round robin + PF and the two control-plane schemes)
-with 1 worker, 2 worker processes and a 2-worker Dask LocalCluster (target: >= 1.8x speed-up on 2
-workers; Dask overhead < 10 % of a snapshot's work), and writes an estimate for the full study on a
-64-core cluster from the measured per-snapshot costs.
+Run:  python benchmarks/bench_parallel.py [--snapshots 120] [--write]
+Measures the reference study (both scenarios, round robin + PF and the two control-plane schemes):
+1 worker against 2 workers of the local executor (target: >= 1.8x), and the Dask LocalCluster's
+overhead per snapshot against the same tasks in a plain process pool (target: < 10 % of a snapshot's
+work); then estimates the full study on a 64-core Dask cluster from the measured per-snapshot costs.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
+import os
 import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+STUDY = ROOT / "studies" / "paper.toml"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def _run(n, *extra):
+def _cli(n, *extra):
     out = tempfile.mkdtemp(prefix="lmcsn_bench_")
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(ROOT / "studies" / "paper.toml"), "--snapshots",
-                    str(n), "--out", out, "--quiet", *extra], check=True, cwd=ROOT)
-    wall = time.perf_counter() - t0
+    subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(STUDY), "--snapshots", str(n), "--out", out,
+                    "--quiet", *extra], check=True, cwd=ROOT)
     m = json.loads((Path(out) / "manifest.json").read_text())
-    return wall, m, (Path(out) / "kpis.csv").read_bytes()
+    return m, (Path(out) / "kpis.csv").read_bytes()
+
+
+def _pool(n, workers):
+    """The Dask backend's tasks (runner.dask_jobs) in a plain process pool, with the Dask workers'
+    environment: what Dask adds on top of this is its overhead."""
+    from lmcsn_opt import runner
+    from lmcsn_opt.config import load_study
+
+    study = load_study(STUDY)
+    names = list(study.scenarios)
+    schemes = list(study.scenario(names[0]).schemes.user_plane)
+    out = tempfile.mkdtemp(prefix="lmcsn_bench_")
+    jobs = runner.dask_jobs(study, names, schemes, {s: n for s in names}, out, False, 10, True, workers, str(STUDY))
+    os.environ.update(runner.DASK_WORKER_ENV)  # inherited by the spawned workers, read at their start
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        done = list(ex.map(runner.run_chain, *zip(*jobs)))
+    return time.perf_counter() - t0, done
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--snapshots", type=int, default=40)
+    ap.add_argument("--snapshots", type=int, default=120)
+    ap.add_argument("--repeats", type=int, default=2, help="alternating 1-worker / 2-worker runs")
     ap.add_argument("--write", action="store_true")
     args = ap.parse_args()
     n = args.snapshots
-    w1, m1, k1 = _run(n, "--workers", "1")
-    w2, m2, k2 = _run(n, "--workers", "2")
-    wd, md, kd = _run(n, "--workers", "2", "--backend", "dask")
-    chain = {s: t["total_s"] for s, t in m1["timings_s"].items()}
-    per_snap = sum(chain.values()) / (2 * n)
+    pairs = []
+    for _ in range(args.repeats):  # alternate, so a slower spell of the machine hits both
+        pairs.append((_cli(n, "--workers", "1"), _cli(n, "--workers", "2")))
+    ratios = [a[0]["simulate_wall_s"] / b[0]["simulate_wall_s"] for a, b in pairs]
+    best = sorted(range(len(pairs)), key=lambda i: ratios[i])[len(pairs) // 2]  # the median pair (upper)
+    (m1, k1), (m2, k2) = pairs[best]
+    md, kd = _cli(n, "--workers", "2", "--backend", "dask")
+    pool_s, pool = _pool(n, 2)
     s1, s2, sd = m1["simulate_wall_s"], m2["simulate_wall_s"], md["simulate_wall_s"]
-    lines = [f"Reference study, 2 scenarios x {n} snapshots, round robin + PF + both control-plane schemes."
-             " Simulation = the two chains (what runs in parallel); whole run = start-up + simulation + the"
-             " report (tables and figures from the store, sequential):", "",
-             "| backend | simulation (s) | speed-up | whole run (s) | speed-up | kpis.csv identical to 1 worker |",
-             "|---|---|---|---|---|---|",
-             f"| 1 worker | {s1:.1f} | 1.00 | {w1:.1f} | 1.00 | - |",
-             f"| 2 worker processes | {s2:.1f} | {s1 / s2:.2f} | {w2:.1f} | {w1 / w2:.2f} | {k2 == k1} |",
-             f"| Dask LocalCluster, 2 workers | {sd:.1f} | {s1 / sd:.2f} | {wd:.1f} | {w1 / wd:.2f} | {kd == k1} |", "",
-             f"The two chains are unequal (ue300 carries three times the UEs of ue100), so 2 workers cannot"
-             f" beat (ue100 + ue300) / ue300 = {sum(m1['timings_s'][s]['total_s'] for s in m1['timings_s']) / max(m1['timings_s'][s]['total_s'] for s in m1['timings_s']):.2f}x on this study.", "",
-             f"Work per snapshot and scenario (1 worker): {per_snap:.2f} s. Dask overhead against the process pool:"
-             f" {(sd - s2) / (2 * n):.3f} s per snapshot ({(sd - s2) / (2 * n) / per_snap:.1%} of a snapshot's"
-             f" work over this {n}-snapshot run; the LocalCluster itself starts and stops in about 1.6 s, so most of it is"
-             f" slower work inside the Dask worker processes, not yet explained).", ""]
-    # estimate for the full study on a 64-core cluster, from measured costs
-    # (docs/PERFORMANCE.md: snapshot 0.32 s, RR decide+evaluate 0.58 s, control plane 0.31 s per snapshot;
-    #  LP schemes: decide about 2 s + evaluate 0.55 s; power_maxmin about 8 s + LP; bandwidth_pf about 2.5 s)
-    per_scheme = {"round_robin": 0.58, "greedy": 0.62, "illumination_lp": 2.6, "illumination_lp_maxmin": 1.2,
+    n_scen = len(m1["scenarios"])
+    work = sum(d["timings"]["total_s"] for d in pool) / (n_scen * n)  # per snapshot and scenario
+    over = (sd - pool_s) / (n_scen * n)
+    t1 = m1["timings_s"]
+    chains2 = {k: v for k, v in m2["timings_s"].items() if not k.endswith("/snapshots")}
+    prod = next(v for k, v in m2["timings_s"].items() if k.endswith("/snapshots"))
+    per_proc = {v["process"]: v["cpu_user_s"] + v["cpu_sys_s"] for v in chains2.values()}
+    cpu2 = sum(per_proc.values()) + prod["cpu_user_s"] + prod["cpu_sys_s"]
+    snap_s = sum(v["snapshot_s"] for v in t1.values()) / n  # built once per snapshot for both scenarios
+    lines = [f"Reference study (studies/paper.toml), 2 scenarios x {n} snapshots, round robin + PF + both"
+             " control-plane schemes; simulation wall-clock time (start-up and report excluded):", "",
+             "| executor | simulation (s) | speed-up | kpis.csv identical to 1 worker |", "|---|---|---|---|",
+             f"| 1 worker (one process, each snapshot built once for both scenarios) | {s1:.1f} | 1.00 | - |",
+             f"| 2 workers (a snapshot producer and {len(chains2)} chains in {len(per_proc)} processes, shared"
+             f" memory) | {s2:.1f} | {s1 / s2:.2f} | {k2 == k1} |",
+             f"| Dask LocalCluster, 2 workers (one task per scenario) | {sd:.1f} | {s1 / sd:.2f} | {kd == k1} |", "",
+             f"Speed-up of each alternating 1-worker / 2-worker pair: {', '.join(f'{r:.2f}' for r in ratios)} (the table"
+             " shows the median pair; the spread is the machine's: the same work takes more CPU time when both cores"
+             " are busy, by a varying amount).", "",
+             f"With 2 workers the processes used {cpu2:.0f} s of CPU for the {s1:.0f} s of the 1-worker run; the"
+             f" producer built a snapshot in {prod['snapshot_s'] / n:.2f} s and copied it into shared memory in"
+             f" {prod['copy_s'] / n:.2f} s (wall-clock, cores shared), and each chain waited for snapshots: "
+             + ", ".join(f"{k} {v['wait_s']:.0f} s" for k, v in sorted(chains2.items())) + ".", "",
+             f"Dask overhead: the same tasks (one per scenario, each building its own snapshots) took {pool_s:.1f} s in"
+             f" a plain 2-process pool and {sd:.1f} s on the LocalCluster (start and stop included): {over:.3f} s per"
+             f" snapshot and scenario, {over / work:.1%} of a snapshot's work ({work:.2f} s).", ""]
+    # estimate for the full study on a 64-core Dask cluster, from measured costs
+    # user-plane decide+evaluate per snapshot of the formulation schemes: docs/PERFORMANCE.md, "Solvers" and
+    # "Formulations as schemes" (LP schemes about 2 s + evaluate 0.55 s; power_maxmin about 8 s + LP)
+    rr = sum(v["round_robin"]["decide_s"] + v["round_robin"]["evaluate_s"] for v in t1.values()) / (n_scen * n)
+    cp = sum(v[c]["control_plane_s"] for v in t1.values() for c in ("nearest", "ssb_plan_nearest")) / (n_scen * n)
+    per_scheme = {"round_robin": rr, "greedy": rr * 1.07, "illumination_lp": 2.6, "illumination_lp_maxmin": 1.2,
                   "illumination_lp_pf": 6.0, "power_maxmin": 11.0, "bandwidth_pf": 3.2}
-    chains = 2 * 10 * len(per_scheme)  # scenario x seed x scheme, one chain each (snapshots rebuilt per chain)
-    chain_s = {k: 600 * (0.32 + 0.31 / len(per_scheme) + v) for k, v in per_scheme.items()}
-    total_core_s = 2 * 10 * sum(chain_s.values())
-    longest = max(chain_s.values())
-    lines += ["Estimate, full reference study (600 snapshots) x 2 scenarios x the 7 user-plane schemes of"
-              " studies/opt_vs_heuristics.toml x 10 seeds, on a 64-core Dask cluster, from the measured"
-              f" per-snapshot costs: {chains} chains (one per scenario, seed and scheme, each rebuilding its"
-              f" snapshots), {total_core_s / 3600:.0f} core-hours in all; with 64 single-threaded workers the"
-              f" run is bounded by max(total / 64, longest chain) = max({total_core_s / 64 / 60:.0f} min,"
-              f" {longest / 60:.0f} min), i.e. about {max(total_core_s / 64, longest) / 60:.0f} minutes; the longest"
-              " chain (power_maxmin) is sequential in time because of the traffic backlog and PF state.", ""]
+    n_full, seeds, scen = 600, 10, 2
+    chain_s = {k: n_full * (snap_s + v) for k, v in per_scheme.items()}
+    chain_s["control_plane"] = n_full * (snap_s + cp)
+    tasks = scen * seeds * len(chain_s)
+    total = scen * seeds * sum(chain_s.values())
+    longest = max(chain_s, key=chain_s.get)
+    lines += [f"Estimate, full reference study ({n_full} snapshots) x {scen} scenarios x the 7 user-plane schemes of"
+              f" studies/opt_vs_heuristics.toml and both control-plane schemes x {seeds} seeds, on a 64-core Dask"
+              f" cluster: with more workers than scenarios the Dask backend runs one task per chain"
+              f" ({tasks} tasks: per scenario and seed, one per user-plane scheme and one for the control plane), each"
+              f" building its own snapshots ({snap_s:.2f} s each, measured); measured per snapshot: round robin"
+              f" {rr:.2f} s, control plane {cp:.2f} s; formulation schemes from the solver benchmarks. In all"
+              f" {total / 3600:.0f} core-hours; with 64 single-threaded workers the run is bounded by"
+              f" max(total / 64, longest task) = max({total / 64 / 60:.0f} min, {chain_s[longest] / 60:.0f} min),"
+              f" i.e. about {max(total / 64, chain_s[longest]) / 60:.0f} minutes; the longest task ({longest}) is"
+              " sequential in time because of the traffic backlog and PF state.", ""]
     text = "\n".join(lines)
     print(text)
     if args.write:

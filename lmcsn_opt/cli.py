@@ -158,11 +158,10 @@ def cmd_run(args) -> int:
                 "package_version": __version__, "versions": store.versions(),
                 "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
     store.write_manifest(out, manifest)
-    jobs = [(str(study_copy), name, schemes, n[name], str(out), bool(args.resume), args.checkpoint_every, args.quiet)
-            for name in names]
     t_sim = __import__("time").perf_counter()
     if args.backend == "dask":
-        done = runner.run_dask(jobs, args.scheduler, workers)
+        done = runner.run_dask(str(study_copy), names, schemes, n, str(out), bool(args.resume), args.checkpoint_every,
+                               args.quiet, args.scheduler, workers)
     else:
         done = runner.run_local(str(study_copy), names, schemes, n, str(out), bool(args.resume),
                                 args.checkpoint_every, args.quiet, workers)

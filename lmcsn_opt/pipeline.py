@@ -217,7 +217,7 @@ def _consumer(cid, study_path, units, n, out_dir, resume, checkpoint_every, feed
             s.close()
         results = [c.result() for c in chains]
         for r in results:
-            r["timings"].update(wait_s=wait_s, **_cpu())
+            r["timings"].update(wait_s=wait_s, process=cid, **_cpu())  # CPU of the whole process
         status.put(("done", cid, results))
     except BaseException as exc:  # noqa: BLE001
         if not isinstance(exc, SystemExit):
@@ -226,16 +226,15 @@ def _consumer(cid, study_path, units, n, out_dir, resume, checkpoint_every, feed
 
 
 def split_units(study, members: list, scheme_names: list, n_procs: int) -> list[list]:
-    """The chains of a group, spread over at most ``n_procs`` consumer processes: per scenario, one
-    chain per user-plane scheme and one for all control-plane schemes; when there are more chains than
-    processes, largest first (weight: UEs per cell) onto the least loaded process."""
+    """The chains of a group (runner.chain_units of each scenario), spread over at most ``n_procs``
+    consumer processes; when there are more chains than processes, largest first (weight: UEs per
+    cell) onto the least loaded process."""
+    from .runner import chain_units
+
     units = []
     for s in members:
         cfg = study.scenario(s)
-        w = float(cfg.traffic.ue_per_cell)
-        units += [(w, (s, [x], [])) for x in scheme_names]
-        if cfg.schemes.control_plane:
-            units.append((w, (s, [], list(cfg.schemes.control_plane))))
+        units += [(float(cfg.traffic.ue_per_cell), (s, up, cp)) for up, cp in chain_units(cfg, scheme_names)]
     n_procs = max(1, min(n_procs, len(units)))
     procs: list = [[0.0, []] for _ in range(n_procs)]
     for w, u in sorted(units, key=lambda x: -x[0]):
@@ -264,7 +263,8 @@ def _lower_light_chains(children, cpu: dict) -> bool:
     return True
 
 
-def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_every, quiet, n_procs) -> list:
+def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_every, quiet, n_procs,
+              start_method: str = "fork") -> list:
     """One physical-layer group: a producer and its consumer processes. Returns the chains' results
     (plus the producer's timings under the chain name "<scenarios>/snapshots"). A failing or killed
     child stops the whole group with a RuntimeError naming it."""
@@ -274,7 +274,7 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
     study = load_study(study_path)
     procs_units = split_units(study, members, scheme_names, n_procs)
     # fork where there is one: the children start with this process's imports instead of redoing them
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    ctx = mp.get_context(start_method if start_method in mp.get_all_start_methods() else "spawn")
     from multiprocessing import resource_tracker
 
     resource_tracker.ensure_running()  # one tracker for the group: it unlinks the slots if all of it dies
@@ -340,9 +340,22 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
 
 def run_groups(study_path, groups, scheme_names, n_snapshots, out_dir, resume, checkpoint_every, quiet,
                workers) -> list:
-    """The physical-layer groups of a run, one after another, each on ``workers`` consumer processes."""
-    done = []
-    for members in groups:
-        done += run_group(study_path, members, scheme_names, n_snapshots[members[0]], out_dir, resume,
-                          checkpoint_every, quiet, workers + EXTRA_PROCS)
-    return done
+    """The physical-layer groups of a run: as many at a time as ``workers`` can keep busy (each gets an
+    equal share of the workers, plus EXTRA_PROCS chain processes), the rest one after another."""
+    from .config import load_study
+    from .runner import chain_units
+
+    study = load_study(study_path)
+    n_chains = max(sum(len(chain_units(study.scenario(s), scheme_names)) for s in g) for g in groups)
+    at_once = min(len(groups), max(1, workers // n_chains))
+    procs = max(1, workers // at_once) + EXTRA_PROCS
+    args = [(study_path, g, scheme_names, n_snapshots[g[0]], out_dir, resume, checkpoint_every, quiet, procs)
+            for g in groups]
+    if at_once == 1:
+        return [r for a in args for r in run_group(*a)]
+    # several groups at once: their monitors are threads of this process, which must not fork
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(at_once) as ex:
+        futures = [ex.submit(run_group, *a, "spawn") for a in args]
+        return [r for f in futures for r in f.result()]

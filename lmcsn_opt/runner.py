@@ -274,17 +274,24 @@ class StoredChain:
                 "timings": t}
 
 
-def run_chain(study_path: str, scenario: str, scheme_names: list, n_snapshots: int, out_dir: str,
+def chain_units(cfg, scheme_names: list) -> list[tuple[list, list]]:
+    """The finest split of a scenario into chains, as (user-plane schemes, control-plane schemes):
+    one chain per user-plane scheme and one for all control-plane schemes."""
+    units = [([x], []) for x in scheme_names]
+    if cfg.schemes.control_plane:
+        units.append(([], list(cfg.schemes.control_plane)))
+    return units
+
+
+def run_chain(study_path: str, scenario: str, up: list, cp: list, n_snapshots: int, out_dir: str,
               resume: bool = False, checkpoint_every: int = 10, quiet: bool = False) -> dict:
-    """Simulate one scenario (every scheme) into the run store, building its own snapshots: the unit
+    """Simulate some schemes of one scenario into the run store, building its own snapshots: the unit
     of work of the Dask backend, which needs no shared memory between workers."""
     from ._memory import keep_freed_memory
-    from .config import load_study
 
     keep_freed_memory()
-    cp = list(load_study(study_path).scenario(scenario).schemes.control_plane)
-    chain = StoredChain(study_path, scenario, scheme_names, cp, n_snapshots, out_dir, resume, checkpoint_every)
-    prog = Progress(n_snapshots - chain.start, scenario, quiet)
+    chain = StoredChain(study_path, scenario, up, cp, n_snapshots, out_dir, resume, checkpoint_every)
+    prog = Progress(n_snapshots - chain.start, chain.name, quiet)
     for k in range(chain.start, n_snapshots):
         t = time.perf_counter()
         snap = snapshot.build_snapshot(chain.scene, chain.eph, k)
@@ -292,6 +299,19 @@ def run_chain(study_path: str, scenario: str, scheme_names: list, n_snapshots: i
         chain.step(k, snap)
         prog.step()
     return chain.result()
+
+
+def dask_jobs(study, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str, resume: bool,
+              checkpoint_every: int, quiet: bool, n_workers: int, study_path: str) -> list:
+    """run_chain arguments, one task per scenario; split further (chain_units) only when the cluster has
+    more workers than there are scenarios, since every task builds its own snapshots."""
+    jobs = []
+    for s in scenarios:
+        cfg = study.scenario(s)
+        units = (chain_units(cfg, scheme_names) if n_workers > len(scenarios)
+                 else [(list(scheme_names), list(cfg.schemes.control_plane))])
+        jobs += [(study_path, s, up, cp, n_snapshots[s], out_dir, resume, checkpoint_every, quiet) for up, cp in units]
+    return jobs
 
 
 def physical_key(cfg) -> str:
@@ -379,26 +399,40 @@ def load_results(out_dir, study, scenarios: list, scheme_names: list, n_snapshot
     return results
 
 
-def run_dask(jobs: list, scheduler: str | None, workers: int) -> list:
-    """Run the chains on a Dask cluster: the scheduler at ``scheduler``, or a LocalCluster of
-    ``workers`` single-threaded worker processes. The chains write to the shared run directory, so
-    the workers must see the same file system (a LocalCluster does; on a cluster, a shared volume)."""
+def run_dask(study_path: str, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str,
+             resume: bool, checkpoint_every: int, quiet: bool, scheduler: str | None, workers: int) -> list:
+    """Run the chains (run_chain tasks, see dask_jobs) on a Dask cluster: the scheduler at
+    ``scheduler``, or a LocalCluster of ``workers`` single-threaded worker processes. The chains write
+    to the shared run directory, so the workers must see the same file system (a LocalCluster does; on
+    a cluster, a shared volume)."""
+    import dask
     from distributed import Client, LocalCluster
+
+    from .config import load_study
+
+    study = load_study(study_path)
+
+    def go(client, n_workers):
+        jobs = dask_jobs(study, scenarios, scheme_names, n_snapshots, out_dir, resume, checkpoint_every, quiet,
+                         n_workers, study_path)
+        return client.gather(client.map(run_chain, *zip(*jobs), pure=False))
 
     if scheduler:
         with Client(scheduler) as client:
-            futures = client.map(run_chain, *zip(*jobs), pure=False)
-            return client.gather(futures)
-    # Dask runs tasks in worker threads, whose glibc arenas would hand large arrays back to the kernel
-    # (and the nanny sets MALLOC_TRIM_THRESHOLD_ low): one arena and the same malloc settings as
-    # keep_freed_memory, one BLAS thread per worker
-    env = {"MALLOC_ARENA_MAX": "1", "MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(2**31 - 1),
-           "MALLOC_TOP_PAD_": str(256 << 20), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
-           "MKL_NUM_THREADS": "1"}
-    import dask
-
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}), \
-            LocalCluster(n_workers=min(workers, max(len(jobs), 1)), threads_per_worker=1, processes=True,
+            return go(client, sum(client.nthreads().values()))
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": DASK_WORKER_ENV}), \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                          dashboard_address=None) as cluster, Client(cluster) as client:
-        futures = client.map(run_chain, *zip(*jobs), pure=False)
-        return client.gather(futures)
+        return go(client, workers)
+
+
+# Dask runs a task in a worker thread, whose own glibc arena cannot hold the large per-snapshot arrays
+# (a thread heap is at most 64 MB) and hands them back to the kernel after every snapshot; the nanny
+# also sets MALLOC_TRIM_THRESHOLD_ low. glibc reads these at process start, so they must be in the
+# worker's environment before it spawns (distributed.nanny.pre-spawn-environ; the nanny's env= is
+# applied too late): one arena, the keep_freed_memory settings, one BLAS thread. Measured: 0.17 s per
+# snapshot of overhead without them, docs/PERFORMANCE.md. Workers of an external cluster should be
+# started with the same variables (e.g. dask config or the environment of `dask worker`).
+DASK_WORKER_ENV = {"MALLOC_ARENA_MAX": "1", "MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(2**31 - 1),
+                   "MALLOC_TOP_PAD_": str(256 << 20), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+                   "MKL_NUM_THREADS": "1"}

@@ -94,3 +94,13 @@ def test_chains_split_over_processes(paper_pair):
     assert len(two) == 2 and all(len(p) == 2 for p in two)
     assert all({u[0] for u in p} == {"ue100", "ue300"} for p in two)  # the heavy ue300 chains apart
     assert len(pipeline.split_units(study, ["ue100"], ["round_robin"], 8)) == 2  # never more than the chains
+
+
+def test_dask_tasks_split_only_with_more_workers_than_scenarios(paper_pair):
+    study = paper_pair[0]
+    n = {"ue100": 3, "ue300": 3}
+    per_scenario = runner.dask_jobs(study, ["ue100", "ue300"], ["round_robin"], n, "out", False, 10, True, 2, "s.toml")
+    assert [(j[1], j[2], j[3]) for j in per_scenario] == [("ue100", ["round_robin"], ["nearest", "ssb_plan_nearest"]),
+                                                         ("ue300", ["round_robin"], ["nearest", "ssb_plan_nearest"])]
+    split = runner.dask_jobs(study, ["ue100", "ue300"], ["round_robin"], n, "out", False, 10, True, 8, "s.toml")
+    assert len(split) == 4 and sorted(j[1] for j in split) == ["ue100", "ue100", "ue300", "ue300"]

@@ -176,6 +176,12 @@ def test_sweep_run_has_grid_columns_and_seed_confidence_intervals(tmp_path):
     # t-interval by hand: mean +- t(0.975, 1) * sd / sqrt(2)
     half = 12.706204736 * means.std(ddof=1) / np.sqrt(2)
     assert hi - lo == pytest.approx(2 * half, rel=5e-3, abs=1e-6)  # kpis.csv keeps 6 significant digits
+    # each seed is its own physical layer: with 4 workers both groups run at once (spawned children)
+    r4 = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--snapshots", "2", "--out",
+                         str(tmp_path / "run4"), "--quiet", "--workers", "4"], capture_output=True, text=True, cwd=ROOT,
+                        timeout=600)
+    assert r4.returncode == 0, r4.stderr
+    assert (tmp_path / "run4" / "kpis.csv").read_bytes() == (tmp_path / "run" / "kpis.csv").read_bytes()
 
 
 def test_flipped_bits_in_a_record_are_never_read_as_data(tmp_path):
