@@ -207,3 +207,18 @@ def test_flipped_bits_in_a_record_are_never_read_as_data(tmp_path):
         got, why = store.read_record(p, kpi.SnapshotRecord)
         if got is not None:  # a flip in a part the zip format ignores: the data must then be intact
             assert np.array_equal(got.n_asset, rec.n_asset) and np.array_equal(got.lit_share, rec.lit_share)
+
+
+@pytest.mark.skipif(__import__("shutil").which("pdflatex") is None, reason="no pdflatex (Debian: texlive-latex-recommended)")
+def test_kpis_tex_compiles_as_a_table_in_a_paper(reference, tmp_path):
+    import shutil
+
+    shutil.copy(reference / "kpis.tex", tmp_path / "kpis.tex")
+    (tmp_path / "paper.tex").write_text("\\documentclass{article}\n\\usepackage{booktabs}\n\\begin{document}\n"
+                                        "\\begin{table*}\\centering\\small\n\\input{kpis.tex}\n\\caption{KPIs}\n"
+                                        "\\end{table*}\n\\end{document}\n")
+    r = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "paper.tex"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout[-2000:]
+    assert (tmp_path / "paper.pdf").stat().st_size > 1000
+    assert "Undefined control sequence" not in r.stdout and "Missing" not in r.stdout
