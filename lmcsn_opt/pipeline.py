@@ -168,6 +168,8 @@ def _producer(study_path, scenario, n, feeds, releases, control, status, n_slots
             pending[i] = n_cons
             timings["snapshot_s"] += t1 - t
             timings["copy_s"] += time.perf_counter() - t1
+        for q in feeds:
+            q.put(None)  # the end (also when there was nothing to do: every chain complete on resume)
         for i in range(n_slots):
             while pending[i]:
                 pending[(_get(releases) - k0) % n_slots] -= 1
@@ -195,11 +197,13 @@ def _consumer(cid, study_path, units, n, out_dir, resume, checkpoint_every, feed
         status.put(("start", cid, min(c.start for c in chains)))
         attached: dict = {}  # slot -> SharedMemory, kept open so its pages stay mapped
         wait_s = 0.0
-        k = -1
-        while k < n - 1:  # the producer starts at the earliest start of the group's consumers
+        while True:  # from the earliest start of the group's consumers to the producer's end mark
             t = time.perf_counter()
-            k, i, name, skeleton, spans = _get(feed)
+            msg = _get(feed)
             wait_s += time.perf_counter() - t
+            if msg is None:
+                break
+            k, i, name, skeleton, spans = msg
             if i not in attached or attached[i].name != name:
                 if i in attached:
                     attached[i].close()

@@ -222,3 +222,14 @@ def test_kpis_tex_compiles_as_a_table_in_a_paper(reference, tmp_path):
     assert r.returncode == 0, r.stdout[-2000:]
     assert (tmp_path / "paper.pdf").stat().st_size > 1000
     assert "Undefined control sequence" not in r.stdout and "Missing" not in r.stdout
+
+
+def test_resume_of_a_complete_run_with_workers_recomputes_nothing(reference, tmp_path):
+    import shutil
+
+    shutil.copytree(reference, tmp_path / "run")
+    before = {p: p.stat().st_mtime_ns for p in (tmp_path / "run" / "records").rglob("*.npz")}
+    r = _run(tmp_path / "run", "--workers", "2", "--resume")  # every chain complete: the producer has no work
+    assert r.returncode == 0, r.stderr
+    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "run" / "records").rglob("*.npz")} == before
+    assert (tmp_path / "run" / "kpis.csv").read_bytes() == (reference / "kpis.csv").read_bytes()
