@@ -30,6 +30,7 @@ import traceback
 N_SLOTS = 3  # the producer may run two snapshots ahead of the slowest consumer
 EXTRA_PROCS = 2  # chain processes beyond the worker count: they wait for each other and the producer
 PRIORITY_AFTER, LIGHT_SHARE, LIGHT_NICE = 3, 0.7, 10  # see _lower_light_chains
+DEAD_GRACE_S = 5.0  # a child seen dead without its "done" fails the group after this long
 _ALIGN = 64
 _POLL_S = 1.0  # children check every second that the parent still lives
 
@@ -162,6 +163,7 @@ def _producer(study_path, scenario, n, feeds, releases, control, status, n_slots
                 old.unlink()
             if slots[i] is not old:
                 timings["slots_created"] = timings.get("slots_created", 0) + 1
+                status.put(("slot", "producer", slots[i].name))  # the parent unlinks it if the group fails
             msg = (k, i, slots[i].name, skeleton, spans)
             for q in feeds:
                 q.put(msg)
@@ -194,7 +196,8 @@ def _consumer(cid, study_path, units, n, out_dir, resume, checkpoint_every, feed
     try:
         keep_freed_memory()
         chains = [StoredChain(study_path, s, up, cp, n, out_dir, resume, checkpoint_every) for s, up, cp in units]
-        status.put(("start", cid, min(c.start for c in chains)))
+        k_first = min(c.start for c in chains)
+        status.put(("start", cid, k_first))
         attached: dict = {}  # slot -> SharedMemory, kept open so its pages stay mapped
         wait_s = 0.0
         while True:  # from the earliest start of the group's consumers to the producer's end mark
@@ -216,7 +219,7 @@ def _consumer(cid, study_path, units, n, out_dir, resume, checkpoint_every, feed
             release_views(views, f"{k} (chains {', '.join(c.name for c in chains)})")
             del views
             releases.put(k)
-            status.put(("step", cid, (k, time.process_time())))
+            status.put(("step", cid, (k, time.process_time() if k >= k_first else None)))
         for s in attached.values():
             s.close()
         results = [c.result() for c in chains]
@@ -295,6 +298,8 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
     starts, done_k, results, prod = {}, {}, [], None
     cpu: dict = {}  # consumer -> its CPU time after each snapshot
     reniced = False
+    dead_since: dict = {}
+    slot_names: set = set()
     prog = None
     finished: set = set()
     try:
@@ -302,13 +307,18 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
             try:
                 kind, who, payload = status.get(timeout=0.5)
             except queue.Empty:
+                now = time.monotonic()
                 for who_, p in children.items():
                     if who_ not in finished and not p.is_alive():
-                        raise RuntimeError(f"{p.name} ({','.join(members)}) exited with code {p.exitcode}")
+                        # its last messages may still be in the queue: decide only after a grace period
+                        if now - dead_since.setdefault(who_, now) > DEAD_GRACE_S:
+                            raise RuntimeError(f"{p.name} ({','.join(members)}) exited with code {p.exitcode}")
                 continue
             if kind == "error":
                 raise RuntimeError(f"{children[who].name} ({','.join(members)}) failed:\n{payload}")
-            if kind == "start":
+            if kind == "slot":
+                slot_names.add(payload)
+            elif kind == "start":
                 starts[who] = payload
                 if len(starts) == len(procs_units):
                     k0 = min(starts.values())
@@ -321,7 +331,8 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
                 done_k[who] = k_done
                 if min(done_k.values()) > before:
                     prog.step(min(done_k.values()) - before)
-                cpu.setdefault(who, []).append(cpu_s)
+                if cpu_s is not None:  # None: a snapshot before the process's chains start (resume)
+                    cpu.setdefault(who, []).append(cpu_s)
                 if not reniced and len(cpu) == len(procs_units) and all(len(v) > PRIORITY_AFTER for v in cpu.values()):
                     reniced = _lower_light_chains(children, cpu)
             elif kind == "done":
@@ -337,9 +348,22 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
             if p.is_alive():
                 p.terminate()
                 p.join()
+        _unlink(slot_names)  # left behind by a failed or terminated producer (a finished one unlinked them)
     results.append({"scenario": members[0], "chain": ",".join(members) + "/snapshots", "start": min(starts.values()),
                     "recomputed": [], "timings": prod})
     return results
+
+
+def _unlink(names) -> None:
+    from multiprocessing import shared_memory
+
+    for name in names:
+        try:
+            shm = shared_memory.SharedMemory(name=name)
+        except (FileNotFoundError, OSError):
+            continue
+        shm.close()
+        shm.unlink()
 
 
 def run_groups(study_path, groups, scheme_names, n_snapshots, out_dir, resume, checkpoint_every, quiet,

@@ -259,8 +259,11 @@ class StoredChain:
             states.update({c.name: c.state for c in self.cps})
             for x, st in states.items():
                 store.write_checkpoint(store.checkpoint_path(self.out_dir, self.scenario, x, k), st)
-                # keep the two newest checkpoints of each scheme (about 28 MB each for ue300)
-                for old in sorted(store.checkpoint_path(self.out_dir, self.scenario, x, 0).parent.glob("*.pkl"))[:-2]:
+                # keep the newest checkpoints of each scheme (about 28 MB each for ue300): two, or more when
+                # checkpoints are closer than the up to 3 snapshots by which chains of other processes may
+                # differ (pipeline.N_SLOTS), so that the schemes of a scenario keep one index in common
+                keep = 1 + -(-3 // self.checkpoint_every)
+                for old in sorted(store.checkpoint_path(self.out_dir, self.scenario, x, 0).parent.glob("*.pkl"))[:-keep]:
                     old.unlink(missing_ok=True)
 
     def result(self) -> dict:

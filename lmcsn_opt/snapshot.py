@@ -368,7 +368,7 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
     point_snr = power[:n_t, None] * g_pt * path_gain_lin(scene, el_pt, dist, sf_pt) / scene.noise_w
 
     ssb = ssb_snr(scene, r_m, axes, u, v, w, pg)
-    return Snapshot(
+    return _read_only(Snapshot(
         index=index, time_s=float(ephem.times_s[index]), scene=scene,
         sat_target=sets.target, sat_interf=rows, ring_missing=sets.ring_missing,
         elevation_rad=el.astype(FLOAT), slant_m=d.astype(FLOAT), azimuth_rad=sets.azimuth_rad.astype(FLOAT),
@@ -377,7 +377,19 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
         link_power_w=power, link_snr_lin=link_snr, gain_lin=gain, point_snr_lin=point_snr.astype(FLOAT),
         ssb_snr_lin=ssb, n_asset=n_asset_coverage(ssb, cfg.cells.n_asset_threshold_db), n_target_links=n_t,
         rx_snr=rx, sat_pos_m=r_m, sat_axes=axes,
-    )
+    ))
+
+
+def _read_only(snap: Snapshot) -> Snapshot:
+    """Every array of a snapshot read-only, as the shared-memory copies of the multi-process executor
+    are: a scheme that would change a snapshot (shared by all schemes, gain_lin and rx_snr sharing
+    their CSR structure) fails the same way with one worker or many."""
+    for f in dataclasses.fields(snap):
+        a = getattr(snap, f.name)
+        for arr in ((a.data, a.indices, a.indptr) if sp.issparse(a) else (a,)):
+            if isinstance(arr, np.ndarray):
+                arr.setflags(write=False)
+    return snap
 
 
 def _gain_csr(scene: Scene, groups, u, v, elem, vis, power_w, pg):
