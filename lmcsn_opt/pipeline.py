@@ -16,7 +16,6 @@ error (the slot would be overwritten), checked when the slot is released.
 
 from __future__ import annotations
 
-import dataclasses
 import gc
 import io
 import multiprocessing as mp
@@ -26,6 +25,8 @@ import queue
 import sys
 import time
 import traceback
+
+import numpy as np
 
 N_SLOTS = 3  # the producer may run two snapshots ahead of the slowest consumer
 EXTRA_PROCS = 2  # chain processes beyond the worker count: they wait for each other and the producer
@@ -82,8 +83,6 @@ def write_slot(snap, scene, shm):
 def read_slot(shm, skeleton: bytes, spans, scene):
     """The snapshot in ``shm``, its arrays read-only views of the shared memory (no copy), with
     ``scene`` as its scene. Returns (snapshot, views); pass the views to release_views when done."""
-    import numpy as np
-
     ro = shm.buf.toreadonly()
     # byte arrays as the out-of-band buffers: every array unpickled from one keeps a reference to it
     # (through its base's buffer), which release_views counts
@@ -191,7 +190,7 @@ def _consumer(cid, study_path, units, n, out_dir, resume, checkpoint_every, feed
     from multiprocessing import shared_memory
 
     from ._memory import keep_freed_memory
-    from .runner import StoredChain
+    from .runner import StoredChain, step_chains
 
     try:
         keep_freed_memory()
@@ -212,9 +211,7 @@ def _consumer(cid, study_path, units, n, out_dir, resume, checkpoint_every, feed
                     attached[i].close()
                 attached[i] = shared_memory.SharedMemory(name=name)
             snap, views = read_slot(attached[i], skeleton, spans, chains[0].scene)
-            for c in chains:
-                if k >= c.start:
-                    c.step(k, snap if c is chains[0] else dataclasses.replace(snap, scene=c.scene))
+            step_chains(chains, k, snap)
             del snap
             release_views(views, f"{k} (chains {', '.join(c.name for c in chains)})")
             del views

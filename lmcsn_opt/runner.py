@@ -286,6 +286,28 @@ def chain_units(cfg, scheme_names: list) -> list[tuple[list, list]]:
     return units
 
 
+def step_chains(chains: list, k: int, snap) -> None:
+    """Snapshot k (built on chains[0]'s scene) through every chain that has started by k; the others
+    get the same snapshot with their own scene (same physical layer, their own config)."""
+    for c in chains:
+        if k >= c.start:
+            c.step(k, snap if c is chains[0] else dataclasses.replace(snap, scene=c.scene))
+
+
+def _run_in_process(chains: list, n: int, label: str, quiet: bool) -> list:
+    """Chains of one physical layer in this process: each snapshot built once, stepped through all."""
+    k0 = min(c.start for c in chains)
+    prog = Progress(n - k0, label, quiet)
+    for k in range(k0, n):
+        t = time.perf_counter()
+        snap = snapshot.build_snapshot(chains[0].scene, chains[0].eph, k)
+        chains[0].timings["snapshot_s"] += time.perf_counter() - t  # built once for all the chains
+        step_chains(chains, k, snap)
+        del snap
+        prog.step()
+    return [c.result() for c in chains]
+
+
 def run_chain(study_path: str, scenario: str, up: list, cp: list, n_snapshots: int, out_dir: str,
               resume: bool = False, checkpoint_every: int = 10, quiet: bool = False) -> dict:
     """Simulate some schemes of one scenario into the run store, building its own snapshots: the unit
@@ -294,14 +316,7 @@ def run_chain(study_path: str, scenario: str, up: list, cp: list, n_snapshots: i
 
     keep_freed_memory()
     chain = StoredChain(study_path, scenario, up, cp, n_snapshots, out_dir, resume, checkpoint_every)
-    prog = Progress(n_snapshots - chain.start, chain.name, quiet)
-    for k in range(chain.start, n_snapshots):
-        t = time.perf_counter()
-        snap = snapshot.build_snapshot(chain.scene, chain.eph, k)
-        chain.timings["snapshot_s"] += time.perf_counter() - t
-        chain.step(k, snap)
-        prog.step()
-    return chain.result()
+    return _run_in_process([chain], n_snapshots, chain.name, quiet)[0]
 
 
 def dask_jobs(study, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str, resume: bool,
@@ -354,18 +369,7 @@ def run_local(study_path: str, scenarios: list, scheme_names: list, n_snapshots:
         n = n_snapshots[members[0]]
         chains = [StoredChain(study_path, s, scheme_names, list(study.scenario(s).schemes.control_plane), n, out_dir,
                               resume, checkpoint_every) for s in members]
-        k0 = min(c.start for c in chains)
-        prog = Progress(n - k0, ",".join(members), quiet)
-        for k in range(k0, n):
-            t = time.perf_counter()
-            snap = snapshot.build_snapshot(chains[0].scene, chains[0].eph, k)
-            chains[0].timings["snapshot_s"] += time.perf_counter() - t  # built once for the group
-            for c in chains:
-                if k >= c.start:
-                    c.step(k, snap if c is chains[0] else dataclasses.replace(snap, scene=c.scene))
-            del snap
-            prog.step()
-        done += [c.result() for c in chains]
+        done += _run_in_process(chains, n, ",".join(members), quiet)
     return done
 
 

@@ -408,20 +408,13 @@ def test_sweep_makes_one_scenario_per_grid_point():
     ('[sweep]\n"radio.carrier_ghz" = 3.0\n', "sweep.radio.carrier_ghz"),
     ('[sweep]\n"nowhere.x" = [1]\n', "sweep.nowhere.x"),
     ('[sweep]\n"service_beams.beams_per_satellite" = [0]\n', "sweep.service_beams.beams_per_satellite"),
-])
-def test_bad_sweep_is_a_config_error(text, key):
-    with pytest.raises(ConfigError) as e:
-        parse_study(text)
-    assert e.value.key == key
-
-
-@pytest.mark.parametrize("text, key", [
+    # unsafe scenario names and sweeps
     ('[scenarios."../evil".traffic]\nue_per_cell = 1\n', "scenarios.../evil"),
     ('[scenarios."a__b".traffic]\nue_per_cell = 1\n', "scenarios.a__b"),
     ('[sweep]\nseeds = [1, 1, 2]\n', "sweep.seeds"),
     ('[sweep]\n"schemes.control_plane" = [["nearest"]]\n', "sweep.schemes.control_plane"),
 ])
-def test_unsafe_scenario_names_and_sweeps_rejected(text, key):
+def test_bad_sweep_or_scenario_name_is_a_config_error(text, key):
     with pytest.raises(ConfigError) as e:
         parse_study(text)
     assert e.value.key == key
