@@ -54,46 +54,56 @@ class FrameRadio:
     beam_slots: int  # (slot, beam) pairs lit on target cells in one frame
 
 
+def lit_rx_rows(snap, links: np.ndarray) -> np.ndarray:
+    """Dense float32 [len(links), cell] received SNR of ``links`` at every target cell centre: computed
+    for these links only (Snapshot.rx_rows), or taken from a precomputed rx_snr (toy snapshots)."""
+    if hasattr(snap, "rx_rows"):
+        return snap.rx_rows(links)
+    return snap.rx_snr[links].toarray()
+
+
 def frame_radio(snap, decision) -> FrameRadio:
     """Interference per frame slot and the serving link of every lit target cell."""
     alpha = decision.alpha
     F = alpha.shape[0]
     nc = snap.scene.n_cells
-    rx = snap.rx_snr
+    nt = snap.n_target_links
     interf = np.zeros((F, nc), dtype=FLOAT)
     serve = -np.ones((F, nc), dtype=np.int64)
     power_share = decision.power_share
     # every slot's received power at every cell centre at once: [slot, lit link] weights times the dense
-    # [lit link, cell] block of the links lit at least once (two thirds of its entries are non-zero, and
-    # one dense float32 product is about 20 times faster than a sparse product per slot)
+    # [lit link, cell] block of the links lit at least once (computed for those links only; about two
+    # thirds of its entries are non-zero, and one dense float32 product is about 20 times faster than a
+    # sparse product per slot)
     ever = np.flatnonzero(alpha.any(axis=0))
     if ever.size:
+        rows = lit_rx_rows(snap, ever)
         w_all = alpha[:, ever].astype(FLOAT)
         if power_share is not None:
             w_all *= power_share[:, ever].astype(FLOAT)
-        interf[:] = w_all @ rx[ever].toarray()
-    for f in range(F):
-        lit = np.flatnonzero(alpha[f])
-        if lit.size == 0:
-            continue
-        t = lit[lit < snap.n_target_links]
+        interf[:] = w_all @ rows
+        # the serving link of each lit target cell in each slot: the strongest lit target link on it
+        fs, t = np.nonzero(alpha[:, :nt])
         if t.size:
             c = snap.link_cell[t]
-            strength = snap.link_snr_lin[t] * (1.0 if power_share is None else power_share[f, t])
-            order = np.lexsort((-strength, c))
+            strength = snap.link_snr_lin[t] * (1.0 if power_share is None else power_share[fs, t])
+            order = np.lexsort((-strength, c, fs))
+            fo, co = fs[order], c[order]
             first = np.ones(order.size, dtype=bool)
-            first[1:] = c[order][1:] != c[order][:-1]
-            best = t[order][first]
-            serve[f, snap.link_cell[best]] = best
-            own = np.asarray(rx[best, snap.link_cell[best]]).ravel()
-            ws = 1.0 if power_share is None else power_share[f, best]
-            interf[f, snap.link_cell[best]] -= (own * ws).astype(FLOAT)
+            first[1:] = (co[1:] != co[:-1]) | (fo[1:] != fo[:-1])
+            bf, best = fo[first], t[order][first]
+            bc = snap.link_cell[best]
+            serve[bf, bc] = best
+            own = rows[np.searchsorted(ever, best), bc]
+            ws = 1.0 if power_share is None else power_share[bf, best]
+            # one serving link per (slot, cell): the subtraction has no repeated index
+            interf[bf, bc] -= (own * ws).astype(FLOAT)
     np.maximum(interf, 0.0, out=interf)
     lit_share = (serve >= 0).mean(axis=0)
-    tl = alpha[:, : snap.n_target_links]
-    p = snap.link_power_w[: snap.n_target_links]
+    tl = alpha[:, :nt]
+    p = snap.link_power_w[:nt]
     if power_share is not None:
-        e_frame = float((tl * power_share[:, : snap.n_target_links] * p).sum())
+        e_frame = float((tl * power_share[:, :nt] * p).sum())
     else:
         e_frame = float((tl * p).sum())
     # the frame repeats over the snapshot: each frame slot holds T/F seconds
@@ -284,7 +294,34 @@ def share_schedule(rate: np.ndarray, shares: np.ndarray, remaining: np.ndarray, 
 
 def pf_schedule(rate: np.ndarray, cell: np.ndarray, remaining: np.ndarray, avg: np.ndarray, n_slots: int,
                 slot_s: float, tc_slots: float):
-    """Proportional-fair scheduling over n_slots slots, vectorised over cells.
+    """Proportional-fair scheduling over n_slots slots (kernels.pf_cells, compiled).
+
+    rate [frame_slot, ue] bit/s of each UE in each slot of the repeating frame (0: its cell unlit);
+    cell [ue] (UEs of a cell contiguous); remaining [ue] bits (inf: full buffer); avg [ue] PF averages R
+    (bit/s). Each slot t (frame slot t mod F), every cell serves its UE with data maximising rate / R;
+    then R <- (1 - 1/t_c) R for all UEs and R_winner += served_rate / t_c.
+    Returns (served bits [ue], slots with data [ue], final R [ue]); ``remaining`` is consumed in place.
+    Bit-identical to pf_schedule_reference (tests/test_kernels.py)."""
+    from .kernels import pf_cells
+
+    cell = np.asarray(cell)
+    n = cell.size
+    starts = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]]) if n else np.zeros(0, dtype=np.int64)
+    cell_start = np.r_[starts, n].astype(np.int64)
+    a_avg = np.maximum(np.asarray(avg, dtype=float), PF_AVG_FLOOR_BPS)
+    a_served = np.zeros(n)
+    a_active = np.zeros(n)
+    if not isinstance(remaining, np.ndarray) or remaining.dtype != np.float64:
+        raise TypeError("remaining must be a float64 array (it is consumed in place)")
+    pf_cells(np.ascontiguousarray(rate, dtype=np.float64), cell_start, remaining, a_avg, int(n_slots),
+             float(slot_s), 1.0 - 1.0 / tc_slots, 1.0 / tc_slots, a_served, a_active)
+    return a_served, a_active, a_avg
+
+
+def pf_schedule_reference(rate: np.ndarray, cell: np.ndarray, remaining: np.ndarray, avg: np.ndarray, n_slots: int,
+                slot_s: float, tc_slots: float):
+    """Proportional-fair scheduling over n_slots slots in numpy, vectorised over cells: the oracle that
+    pf_schedule (the compiled loop) is held against bit for bit in the tests.
 
     rate [frame_slot, ue] bit/s of each UE in each slot of the repeating frame (0: its cell unlit);
     cell [ue] (non-decreasing); remaining [ue] bits (inf: full buffer); avg [ue] PF averages R (bit/s).

@@ -16,6 +16,7 @@ SNR_lin = P_beam_w * G_tx_lin * path_gain_lin / noise_w and interference adds in
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -179,12 +180,15 @@ class Snapshot:
     link_v0: np.ndarray  # [link] steering direction cosine (array y)
     link_power_w: np.ndarray  # [link] conducted power of the beam
     link_snr_lin: np.ndarray  # [link] SNR at the aimed cell centre (no interference)
-    gain_lin: sp.csr_matrix  # [link, cell] tx array gain toward visible target cells (float32)
     point_snr_lin: np.ndarray  # [target_link, point] SNR at the aimed cell's sample points (target-cell links)
     ssb_snr_lin: np.ndarray  # [interf, cell] SSB SNR (broadcast beam on the cell's broadcast cell), 0 if not visible
     n_asset: np.ndarray  # [cell] satellites with SSB SNR above the threshold
     n_target_links: int  # links [0, n_target_links) aim at target cells, the rest at margin cells
-    rx_snr: sp.csr_matrix  # [link, cell] received power / noise at each visible target cell centre if lit
+    # inputs of the link gains, computed on demand (rx_rows, gain_lin, rx_snr) for the links a scheme uses
+    dir_u: np.ndarray  # [interf, cell] float32 direction cosine of each cell centre in each satellite's array x
+    dir_v: np.ndarray  # [interf, cell] float32 ... array y
+    elem_peak_lin: np.ndarray  # [interf, cell] float32 element gain x number of elements toward each cell centre
+    rx_scale: np.ndarray  # [interf, cell] float32 path gain / noise (0 where not visible)
     sat_pos_m: np.ndarray | None = None  # [interf, 3] ECEF positions of the interfering satellites
     sat_axes: np.ndarray | None = None  # [interf, 3, 3] their array axes (x, y, z) in ECEF
     demand_bits: np.ndarray | None = None  # [cell] required bits in this snapshot (set by the runner)
@@ -192,20 +196,17 @@ class Snapshot:
     def __post_init__(self):
         ni, nc = self.sat_interf.size, self.scene.n_cells
         nl = self.link_row.size
-        for name in ("elevation_rad", "slant_m", "azimuth_rad", "visible", "path_gain_lin", "ssb_snr_lin"):
+        for name in ("elevation_rad", "slant_m", "azimuth_rad", "visible", "path_gain_lin", "ssb_snr_lin", "dir_u",
+                     "dir_v", "elem_peak_lin", "rx_scale"):
             if getattr(self, name).shape != (ni, nc):
                 raise ValueError(f"Snapshot.{name} has shape {getattr(self, name).shape}, expected {(ni, nc)}")
         for name in ("link_cell", "link_u0", "link_v0", "link_power_w", "link_snr_lin"):
             if getattr(self, name).shape != (nl,):
                 raise ValueError(f"Snapshot.{name} has shape {getattr(self, name).shape}, expected ({nl},)")
-        if self.gain_lin.shape != (nl, nc):
-            raise ValueError(f"Snapshot.gain_lin has shape {self.gain_lin.shape}, expected {(nl, nc)}")
         if self.point_snr_lin.shape != (self.n_target_links, self.scene.n_points):
             raise ValueError("Snapshot.point_snr_lin has the wrong shape")
         if self.n_asset.shape != (nc,):
             raise ValueError("Snapshot.n_asset has the wrong shape")
-        if self.rx_snr.shape != (nl, nc):
-            raise ValueError("Snapshot.rx_snr has the wrong shape")
         if self.demand_bits is not None and self.demand_bits.shape != (nc,):
             raise ValueError("Snapshot.demand_bits has the wrong shape")
 
@@ -222,6 +223,35 @@ class Snapshot:
     def delay_s(self) -> np.ndarray:
         """[interf, cell] one-way propagation delay satellite -> cell centre."""
         return geometry.delay_s(self.slant_m.astype(float))
+
+    def rx_rows(self, links: np.ndarray) -> np.ndarray:
+        """Dense float32 [len(links), cell]: received power over noise at every target cell centre from
+        each of ``links`` when lit (0 where its satellite does not see the cell). Computed for these links
+        only, with the same operations as the full matrices (rx_snr), so the values are identical."""
+        out = np.zeros((np.size(links), self.scene.n_cells), dtype=FLOAT)
+        for i, j, cols, _, rx in _link_blocks(self, np.asarray(links, dtype=np.int64), need_gain=False):
+            out[i:j, cols] = rx
+        return out
+
+    @functools.cached_property
+    def gain_lin(self) -> sp.csr_matrix:
+        """[link, cell] float32 CSR transmit array gain toward the visible target cells (built on first use)."""
+        return self._csr[0]
+
+    @functools.cached_property
+    def rx_snr(self) -> sp.csr_matrix:
+        """[link, cell] float32 CSR received power / noise at each visible target cell centre if lit
+        (built on first use; rx_rows gives rows of it for a few links)."""
+        return self._csr[1]
+
+    @functools.cached_property
+    def _csr(self):
+        return _gain_csr(self)
+
+    @property
+    def n_gain_entries(self) -> int:
+        """Non-zero entries of gain_lin and rx_snr (visible (link, cell) pairs), without building them."""
+        return int(self.visible.sum(axis=1)[self.link_row].sum())
 
     def rx_snr_lin(self) -> sp.csr_matrix:
         """[link, cell] received power over noise at each victim cell centre if the link's beam is lit."""
@@ -352,8 +382,6 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
     pg_aim = np.concatenate([pg[t_row, t_cell], path_gain_lin(scene, m_el_link, m_d, 0.0)])
     link_snr = power * peak_aim * pg_aim / scene.noise_w
 
-    gain, rx = _gain_csr(scene, [(t_row, t_u0, t_v0), (m_row, m_u0, m_v0)], u, v, elem, vis, power, pg)
-
     # SNR at the sample points of each target-cell link's own cell
     pts = scene.point_pos_m[t_cell]  # [link, point, 3]
     rs = r_m[t_row]
@@ -377,9 +405,10 @@ def build_snapshot(scene: Scene, ephem, index: int) -> Snapshot:
         elevation_rad=el.astype(FLOAT), slant_m=d.astype(FLOAT), azimuth_rad=sets.azimuth_rad.astype(FLOAT),
         visible=vis, path_gain_lin=pg.astype(FLOAT),
         link_row=link_row, link_cell=link_cell, link_u0=link_u0.astype(FLOAT), link_v0=link_v0.astype(FLOAT),
-        link_power_w=power, link_snr_lin=link_snr, gain_lin=gain, point_snr_lin=point_snr.astype(FLOAT),
+        link_power_w=power, link_snr_lin=link_snr, point_snr_lin=point_snr.astype(FLOAT),
         ssb_snr_lin=ssb, n_asset=n_asset_coverage(ssb, cfg.cells.n_asset_threshold_db), n_target_links=n_t,
-        rx_snr=rx, sat_pos_m=r_m, sat_axes=axes,
+        dir_u=u.astype(FLOAT), dir_v=v.astype(FLOAT), elem_peak_lin=(elem * arr.n_elements).astype(FLOAT),
+        rx_scale=(pg / scene.noise_w).astype(FLOAT), sat_pos_m=r_m, sat_axes=axes,
     ))
 
 
@@ -395,46 +424,52 @@ def _read_only(snap: Snapshot) -> Snapshot:
     return snap
 
 
-def _gain_csr(scene: Scene, groups, u, v, elem, vis, power_w, pg):
-    """Transmit gain [link, cell] of the links toward the target cells their satellite sees, and the
-    received SNR [link, cell] = P * G * path gain / N: two float32 CSR matrices with one sparsity.
-
-    groups: consecutive link groups (row, u0, v0), each sorted by satellite row (target links, then
-    margin links); built satellite by satellite (links of one satellite share the visible-cell set)."""
-    arr = scene.service_array
+def _link_blocks(snap, links: np.ndarray, need_gain: bool = True):
+    """The gains of ``links`` satellite by satellite: for every run links[i:j] of one satellite s (links
+    sorted by satellite give one run per satellite), (i, j, visible cells of s, transmit gain
+    [j - i, cells] or None, received SNR [j - i, cells]), float32: the two Dirichlet factors of the array
+    (the element's pattern and the number of elements in elem_peak_lin), times path gain / noise and
+    the beam's power. Every entry is computed by the same float32 operations whichever links are asked
+    for, so rows do not depend on the set they are computed with."""
+    arr = snap.scene.service_array
     half_k = np.float32(np.pi * arr.spacing_wl)
-    u32, v32 = u.astype(FLOAT), v.astype(FLOAT)
-    g_parts, rx_parts, idx_parts, nnz_parts = [], [], [], []
-    base = 0
-    for link_row, link_u0, link_v0 in groups:
-        if link_row.size and np.any(np.diff(link_row) < 0):
-            raise ValueError("links must be sorted by satellite row")
-        counts = np.bincount(link_row, minlength=u.shape[0])
-        starts = np.concatenate([[0], np.cumsum(counts)])
-        nnz = np.zeros(link_row.size, dtype=np.int64)
-        for s in np.flatnonzero(counts):
-            sl = slice(starts[s], starts[s + 1])
-            cols = np.flatnonzero(vis[s])
-            g = _dirichlet_power_f32(u32[s, cols], link_u0[sl].astype(FLOAT), half_k, arr.nx)
-            g *= _dirichlet_power_f32(v32[s, cols], link_v0[sl].astype(FLOAT), half_k, arr.ny)
-            g *= (elem[s, cols] * arr.n_elements).astype(FLOAT)[None, :]
-            rx = g * (pg[s, cols] / scene.noise_w).astype(FLOAT)[None, :]
-            rx *= power_w[base + starts[s]: base + starts[s + 1]].astype(FLOAT)[:, None]
-            g_parts.append(g.ravel())
-            rx_parts.append(rx.ravel())
-            idx_parts.append(np.tile(cols.astype(np.int32), counts[s]))
-            nnz[sl] = cols.size
-        nnz_parts.append(nnz)
-        base += link_row.size
-    indptr = np.concatenate([[0], np.cumsum(np.concatenate(nnz_parts))])
-    shape = (base, u.shape[1])
+    rows = snap.link_row[links]
+    if links.size == 0:
+        return
+    cut = np.flatnonzero(rows[1:] != rows[:-1]) + 1
+    starts = np.r_[0, cut]
+    ends = np.r_[cut, links.size]
+    for i, j in zip(starts.tolist(), ends.tolist()):
+        s = int(rows[i])
+        sl = links[i:j]
+        cols = np.flatnonzero(snap.visible[s])
+        g = _dirichlet_power_f32(snap.dir_u[s, cols], snap.link_u0[sl], half_k, arr.nx)
+        g *= _dirichlet_power_f32(snap.dir_v[s, cols], snap.link_v0[sl], half_k, arr.ny)
+        g *= snap.elem_peak_lin[s, cols][None, :]
+        rx = g * snap.rx_scale[s, cols][None, :]
+        rx *= snap.link_power_w[sl].astype(FLOAT)[:, None]
+        yield i, j, cols, (g if need_gain else None), rx
+
+
+def _gain_csr(snap):
+    """Transmit gain [link, cell] of every link toward the target cells its satellite sees, and the
+    received SNR [link, cell] = P * G * path gain / N: two float32 CSR matrices with one sparsity."""
+    nl, nc = snap.n_links, snap.scene.n_cells
+    g_parts, rx_parts, idx_parts = [], [], []
+    nnz = np.zeros(nl, dtype=np.int64)
+    for i, j, cols, g, rx in _link_blocks(snap, np.arange(nl, dtype=np.int64)):
+        g_parts.append(g.ravel())
+        rx_parts.append(rx.ravel())
+        idx_parts.append(np.tile(cols.astype(np.int32), j - i))
+        nnz[i:j] = cols.size
+    indptr = np.concatenate([[0], np.cumsum(nnz)])
     if not g_parts:
-        z = sp.csr_matrix(shape, dtype=FLOAT)
+        z = sp.csr_matrix((nl, nc), dtype=FLOAT)
         return z, z.copy()
     indices = np.concatenate(idx_parts)
-    gain = sp.csr_matrix((np.concatenate(g_parts), indices, indptr), shape=shape)
-    rx = sp.csr_matrix((np.concatenate(rx_parts), indices, indptr), shape=shape)
-    rx.indices, rx.indptr = gain.indices, gain.indptr  # one copy of the common structure (pickled once too)
+    gain = sp.csr_matrix((np.concatenate(g_parts), indices, indptr), shape=(nl, nc))
+    rx = sp.csr_matrix((np.concatenate(rx_parts), indices, indptr), shape=(nl, nc))
+    rx.indices, rx.indptr = gain.indices, gain.indptr  # one copy of the common structure
     return gain, rx
 
 

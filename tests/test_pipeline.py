@@ -54,7 +54,7 @@ def test_shared_memory_round_trip_is_exact_and_read_only(paper_pair):
         got, views = pipeline.read_slot(shm, skeleton, spans, scene_b)
         assert got.scene is scene_b  # each process substitutes its own scene
         _assert_same_snapshot(got, snap_a)
-        assert not got.slant_m.flags.writeable and not got.gain_lin.data.flags.writeable
+        assert not got.slant_m.flags.writeable and not got.dir_u.flags.writeable
         del got
         pipeline.release_views(views, "0")
         del views

@@ -1,0 +1,69 @@
+"""The compiled loops (lmcsn_opt/kernels.py) against their numpy references, bit for bit."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lmcsn_opt import config, evaluate, orbits, scheme, snapshot, traffic
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _both(rate, cell, remaining, avg, n_slots, slot_s=1e-3, tc=100.0):
+    a = evaluate.pf_schedule(rate, cell, remaining.copy(), avg, n_slots, slot_s, tc)
+    b = evaluate.pf_schedule_reference(rate, cell, remaining.copy(), avg, n_slots, slot_s, tc)
+    return a, b
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), F=st.integers(1, 7), n_cells=st.integers(1, 6),
+       n_slots=st.integers(1, 400), tc=st.sampled_from([1.5, 20.0, 100.0]))
+def test_pf_kernel_is_the_numpy_loop_bit_for_bit(seed, F, n_cells, n_slots, tc):
+    rng = np.random.default_rng(seed)
+    cell = np.sort(rng.integers(0, n_cells, size=rng.integers(1, 30)))
+    n = cell.size
+    rate = rng.choice([0.0, 1e5, 2.5e6, 7e6], size=(F, n)) * rng.uniform(0.5, 1.5, size=(F, n))
+    rate[rng.random((F, n)) < 0.1] = 1e6  # exact ties of rate / average
+    remaining = np.where(rng.random(n) < 0.4, np.inf, rng.choice([0.0, 1e3, 5e4, 2e6], size=n))
+    avg = rng.choice([0.0, 1.0, 3e5, 4e6], size=n)
+    (s1, a1, r1), (s2, a2, r2) = _both(rate, cell, remaining, avg, n_slots, tc=tc)
+    assert np.array_equal(s1, s2) and np.array_equal(a1, a2) and np.array_equal(r1, r2)
+
+
+def test_pf_kernel_consumes_remaining_in_place_like_the_reference():
+    rate = np.array([[1e6, 2e6, 0.0], [0.0, 1e6, 3e6]])
+    cell = np.array([0, 0, 1])
+    r1 = np.array([5e3, np.inf, 2e3])
+    r2 = r1.copy()
+    evaluate.pf_schedule(rate, cell, r1, np.ones(3), 50, 1e-3, 10.0)
+    evaluate.pf_schedule_reference(rate, cell, r2, np.ones(3), 50, 1e-3, 10.0)
+    assert np.array_equal(r1, r2) and r1[0] == 0.0 and r1[2] == 0.0
+
+
+@pytest.fixture(scope="module")
+def paper_snapshot():
+    cfg = config.load_study(ROOT / "studies" / "paper.toml").scenario("ue300")
+    scene = snapshot.build_scene(cfg)
+    eph = orbits.ephemeris_from_config(cfg, 2)
+    ues = traffic.drop_ues(scene)
+    return cfg, scene, eph, ues
+
+
+def test_evaluation_on_a_paper_snapshot_is_the_numpy_slot_loop_bit_for_bit(paper_snapshot, monkeypatch):
+    # one paper snapshot (ue300, its reference traffic, round robin): the evaluation with the compiled
+    # scheduler equals the one with the numpy slot loop in every served bit, active slot and PF average
+    cfg, scene, eph, ues = paper_snapshot
+    snap = snapshot.build_snapshot(scene, eph, 1)
+    st0 = traffic.initial_state(ues, cfg, float(eph.times_s[0]))
+    req, _ = traffic.required_bits(cfg, ues, st0, 1, float(eph.times_s[1]))
+    s = snap.with_demand(np.bincount(ues.cell, weights=req, minlength=scene.n_cells))
+    dec, _ = scheme.make("round_robin", cfg).decide(s, None)
+    fast = evaluate.evaluate(s, dec, ues, req)
+    monkeypatch.setattr(evaluate, "pf_schedule", evaluate.pf_schedule_reference)
+    ref = evaluate.evaluate(s, dec, ues, req)
+    assert (req > 0).sum() > 10_000  # a loaded snapshot, not an empty one
+    for name in ("served_bits", "active_s", "pf_avg_bps", "cell_offered_bps"):
+        assert np.array_equal(getattr(fast, name), getattr(ref, name)), name
