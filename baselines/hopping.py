@@ -306,6 +306,8 @@ def cyclic_frame(snap, links: np.ndarray, n_slots: int, avoidance: str, offset: 
     - ``none``: each satellite's queue (colour class, then aim-cell index) in cyclic windows of m cells.
     ``prior`` [slot, link]: beams already lit (kept; they count toward budgets and are avoided by the
     fill). Returns alpha [slot, link]."""
+    from lmcsn_opt.kernels import cyclic_slots
+
     L = snap.n_links
     B = snap.scene.cfg.service_beams.beams_per_satellite
     alpha = np.zeros((n_slots, L), dtype=bool) if prior is None else prior[:n_slots].copy()
@@ -315,19 +317,16 @@ def cyclic_frame(snap, links: np.ndarray, n_slots: int, avoidance: str, offset: 
     col = aim_colours(snap)
     cell_of = snap.link_cell[links].astype(np.int64)
     row_of = snap.link_row[links].astype(np.int64)
-    order = np.lexsort((cell_of, col[cell_of], row_of))
+    col_of = col[cell_of].astype(np.int64)
+    # every satellite's queue: its cells by colour class, then aim-cell index (each class a contiguous run)
+    order = np.lexsort((cell_of, col_of, row_of))
     sats = np.unique(row_of)
     bounds = np.r_[np.searchsorted(row_of[order], sats), order.size]
-    link_l, cell_l, col_l = links.tolist(), cell_of.tolist(), col[cell_of].tolist()
-    # per satellite: its cells by class, each class a cyclic queue of positions into links
-    queues = [[[i for i in order[bounds[q]:bounds[q + 1]].tolist() if col_l[i] == k] for k in range(3)]
-              for q in range(sats.size)]
-    flat = [order[bounds[q]:bounds[q + 1]].tolist() for q in range(sats.size)]
-    nxt = [[0, 0, 0] for _ in range(sats.size)]  # next position in each class queue
-    head = [0] * sats.size  # next position in the flat queue (avoidance "none")
-    nb = _neighbours(snap)
+    seg = np.repeat(np.arange(sats.size), np.diff(bounds))
+    cls_start = np.empty((sats.size, 4), dtype=np.int64)
+    for k in range(4):  # first position of class k (k = 3: the end) in each satellite's queue
+        cls_start[:, k] = np.searchsorted(seg * 4 + np.minimum(col_of[order], 3), np.arange(sats.size) * 4 + k)
     n_aim = snap.scene.n_cells + snap.scene.margin_cells.size
-    owner = [-1] * n_aim  # satellite lighting each cell in the current slot
     used_all = np.array([np.bincount(snap.link_row[a], minlength=snap.sat_interf.size) for a in alpha])
     # satellites whose free budget covers all their cells in every slot light all of them all the time
     # (most background satellites): set at once, their cells owned in every slot
@@ -336,87 +335,22 @@ def cyclic_frame(snap, links: np.ndarray, n_slots: int, avoidance: str, offset: 
         prior_cells[snap.link_cell[np.flatnonzero(alpha.any(axis=0))]] = True
     n_q = np.diff(bounds)
     static = (B - used_all.max(axis=0)[sats] >= n_q)
-    static &= np.array([not prior_cells[cell_of[order[bounds[q]:bounds[q + 1]]]].any() for q in range(sats.size)])
-    fixed = [-1] * n_aim
-    for q in np.flatnonzero(static):
-        sel = order[bounds[q]:bounds[q + 1]]
-        alpha[:, links[sel]] = True
-        for c in cell_of[sel].tolist():
-            fixed[c] = int(sats[q])
-    owner = list(fixed)
-    active = np.flatnonzero(~static).tolist()
-    p_rows = [snap.link_row[np.flatnonzero(a)].tolist() for a in (prior if prior is not None else [])]
-    p_cells = [snap.link_cell[np.flatnonzero(a)].tolist() for a in (prior if prior is not None else [])]
-    for f in range(n_slots):
-        lit_now = []
-        if prior is not None and f < len(p_cells):
-            for c, r in zip(p_cells[f], p_rows[f]):
-                owner[c] = r
-                lit_now.append(c)
-        used = used_all[f]
-        for q in active:
-            s = int(sats[q])
-            m = min(B - int(used[s]), len(flat[q]))
-            if m <= 0:
-                continue
-            chosen = []
-            if m >= len(flat[q]):  # the budget covers every cell of the satellite: all of them
-                for i in flat[q]:
-                    if owner[cell_l[i]] < 0:
-                        chosen.append(i)
-                        owner[cell_l[i]] = s
-            elif avoidance == "none":
-                n = len(flat[q])
-                for j in range(n):
-                    if len(chosen) == m:
-                        break
-                    i = flat[q][(head[q] + j) % n]
-                    if owner[cell_l[i]] < 0:
-                        chosen.append(i)
-                        owner[cell_l[i]] = s
-                head[q] = (head[q] + m) % n
-            else:
-                k0 = (f + offset) % 3
-                for k in (k0, (k0 + 1) % 3, (k0 + 2) % 3):  # the slot's class first, then the fill
-                    cq = queues[q][k]
-                    if not cq:
-                        continue
-                    for p in ((2,) if k == k0 else (0, 1, 2)):
-                        if len(chosen) == m:
-                            break
-                        n = len(cq)
-                        # the avoiding passes look a few cells ahead of the queue's head, not through all of it
-                        span = n if p == 2 else min(n, 3 * (m - len(chosen)) + 6)
-                        for j in range(span):
-                            if len(chosen) == m:
-                                break
-                            i = cq[(nxt[q][k] + j) % n]
-                            c = cell_l[i]
-                            if owner[c] >= 0:
-                                continue
-                            if avoids(p, c, s, owner, nb):
-                                chosen.append(i)
-                                owner[c] = s
-                    # the class's queue moves on past its cells lit in this slot (in turn: a cell passed
-                    # over by the fill keeps its place)
-                    picked = [i for i in chosen if col_l[i] == k]
-                    if picked:
-                        if k == k0:
-                            nxt[q][k] = (nxt[q][k] + len(picked)) % len(cq)
-                        else:
-                            lead = nxt[q][k] % len(cq)
-                            taken = set(picked)
-                            j = 0
-                            while j < len(cq) and cq[(lead + j) % len(cq)] in taken:
-                                j += 1
-                            nxt[q][k] = (lead + j) % len(cq)
-                    if len(chosen) == m:
-                        break
-            for i in chosen:
-                alpha[f, link_l[i]] = True
-                lit_now.append(cell_l[i])
-        for c in lit_now:
-            owner[c] = fixed[c]
+    static &= ~np.logical_or.reduceat(prior_cells[cell_of[order]], bounds[:-1])
+    fixed = -np.ones(n_aim, dtype=np.int64)
+    sel = order[np.repeat(static, n_q)]
+    alpha[:, links[sel]] = True
+    fixed[cell_of[sel]] = row_of[sel]
+    if prior is not None:
+        pf, pl = np.nonzero(prior[:n_slots])
+        p_ptr = np.searchsorted(pf, np.arange(min(n_slots, prior.shape[0]) + 1))
+        p_cells, p_rows = snap.link_cell[pl].astype(np.int64), snap.link_row[pl].astype(np.int64)
+    else:
+        p_ptr, p_cells, p_rows = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    conf = snap.scene.conflicts.tocsr()
+    cyclic_slots(int(n_slots), int(offset), int(B), avoidance == "none", order.astype(np.int64), bounds.astype(np.int64),
+                 cls_start, np.flatnonzero(~static).astype(np.int64), sats.astype(np.int64), cell_of, col_of, links,
+                 conf.indptr.astype(np.int64), conf.indices.astype(np.int64), used_all.astype(np.int64),
+                 p_ptr.astype(np.int64), p_cells, p_rows, fixed, alpha)
     return alpha
 
 

@@ -48,3 +48,119 @@ def pf_cells(rate, cell_start, remaining, avg, n_slots, slot_s, decay, inv_tc, s
                 remaining[win] -= bits
                 served[win] += bits
                 avg[win] += (bits / slot_s) * inv_tc
+
+
+@njit(cache=True, nogil=True)
+def _avoids(p, c, s, owner, nb_ptr, nb_idx):
+    """Avoidance pass p for cell c of satellite s (hopping.avoids): 0, no adjacent cell lit; 1, none lit
+    by s; 2, any."""
+    if p == 0:
+        for x in range(nb_ptr[c], nb_ptr[c + 1]):
+            if owner[nb_idx[x]] >= 0:
+                return False
+        return True
+    if p == 1:
+        for x in range(nb_ptr[c], nb_ptr[c + 1]):
+            if owner[nb_idx[x]] == s:
+                return False
+        return True
+    return True
+
+
+@njit(cache=True, nogil=True)
+def cyclic_slots(n_slots, offset, B, mode_none, order, bounds, cls_start, active, sats, cell_l, col_l, link_l,
+                 nb_ptr, nb_idx, used_all, prior_ptr, prior_cells, prior_rows, fixed, alpha):
+    """The slot loop of hopping.cyclic_frame over its active (not always-on) satellites, step for step.
+
+    Satellite q's queue is order[bounds[q]:bounds[q + 1]] (positions into the links, by colour class then
+    cell); its class-k queue is order[cls_start[q, k]:cls_start[q, k + 1]]. owner [aim_cell] starts as
+    ``fixed`` (cells of the always-on satellites) and holds the satellite lighting each cell in the slot.
+    prior_* : the beams already lit in each slot (CSR by slot). alpha [slot, link] is set in place."""
+    n_q = bounds.size - 1
+    nxt = np.zeros((n_q, 3), dtype=np.int64)
+    head = np.zeros(n_q, dtype=np.int64)
+    owner = fixed.copy()
+    lit_now = np.empty(fixed.size + prior_cells.size + order.size, dtype=np.int64)
+    chosen = np.empty(order.size, dtype=np.int64)
+    mark = np.full(order.size, -1, dtype=np.int64)  # position i -> stamp of the (slot, satellite) that chose it
+    n_prior = prior_ptr.size - 1
+    stamp = 0
+    for f in range(n_slots):
+        n_lit = 0
+        if f < n_prior:
+            for x in range(prior_ptr[f], prior_ptr[f + 1]):
+                owner[prior_cells[x]] = prior_rows[x]
+                lit_now[n_lit] = prior_cells[x]
+                n_lit += 1
+        for qa in range(active.size):
+            q = active[qa]
+            s = sats[q]
+            a, b = bounds[q], bounds[q + 1]
+            nf = b - a
+            m = min(B - used_all[f, s], nf)
+            if m <= 0:
+                continue
+            n_ch = 0
+            stamp += 1
+            if m >= nf:  # the budget covers every cell of the satellite: all of them
+                for j in range(a, b):
+                    i = order[j]
+                    if owner[cell_l[i]] < 0:
+                        chosen[n_ch] = i
+                        n_ch += 1
+                        owner[cell_l[i]] = s
+            elif mode_none:
+                for j in range(nf):
+                    if n_ch == m:
+                        break
+                    i = order[a + (head[q] + j) % nf]
+                    if owner[cell_l[i]] < 0:
+                        chosen[n_ch] = i
+                        n_ch += 1
+                        owner[cell_l[i]] = s
+                head[q] = (head[q] + m) % nf
+            else:
+                k0 = (f + offset) % 3
+                for kk in range(3):
+                    k = (k0 + kk) % 3
+                    qa0, qb0 = cls_start[q, k], cls_start[q, k + 1]
+                    n = qb0 - qa0
+                    if n == 0:
+                        continue
+                    first_ch = n_ch
+                    for p in range(0 if k != k0 else 2, 3):
+                        if n_ch == m:
+                            break
+                        left = m - n_ch
+                        span = n if p == 2 else min(n, 3 * left + 6)
+                        for j in range(span):
+                            if n_ch == m:
+                                break
+                            i = order[qa0 + (nxt[q, k] + j) % n]
+                            c = cell_l[i]
+                            if owner[c] >= 0:
+                                continue
+                            if _avoids(p, c, s, owner, nb_ptr, nb_idx):
+                                chosen[n_ch] = i
+                                n_ch += 1
+                                owner[c] = s
+                                mark[i] = stamp
+                    n_picked = n_ch - first_ch
+                    if n_picked > 0:
+                        if k == k0:
+                            nxt[q, k] = (nxt[q, k] + n_picked) % n
+                        else:
+                            lead = nxt[q, k] % n
+                            j = 0
+                            while j < n and mark[order[qa0 + (lead + j) % n]] == stamp:
+                                j += 1
+                            nxt[q, k] = (lead + j) % n
+                    if n_ch == m:
+                        break
+            for x in range(n_ch):
+                i = chosen[x]
+                alpha[f, link_l[i]] = True
+                lit_now[n_lit] = cell_l[i]
+                n_lit += 1
+        for x in range(n_lit):
+            owner[lit_now[x]] = fixed[lit_now[x]]

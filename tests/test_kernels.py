@@ -8,6 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lmcsn_opt import config, evaluate, orbits, scheme, snapshot, traffic
+from reference_hopping import cyclic_frame_reference
+from test_round_robin import _grid_snap
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -67,3 +69,39 @@ def test_evaluation_on_a_paper_snapshot_is_the_numpy_slot_loop_bit_for_bit(paper
     assert (req > 0).sum() > 10_000  # a loaded snapshot, not an empty one
     for name in ("served_bits", "active_s", "pf_avg_bps", "cell_offered_bps"):
         assert np.array_equal(getattr(fast, name), getattr(ref, name)), name
+
+
+def _frames_equal(snap, links, n_slots, avoidance, offset, prior=None):
+    from lmcsn_opt.baselines.hopping import cyclic_frame
+
+    got = cyclic_frame(snap, links, n_slots, avoidance, offset=offset, prior=prior)
+    ref = cyclic_frame_reference(snap, links, n_slots, avoidance, offset=offset, prior=prior)
+    assert got.dtype == ref.dtype and np.array_equal(got, ref)
+    return got
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n_side=st.integers(1, 4), n_sats=st.integers(1, 5), lpc=st.integers(1, 3),
+       beams=st.integers(1, 9), avoidance=st.sampled_from(["intra_satellite", "none"]), n_slots=st.integers(1, 12),
+       with_prior=st.booleans())
+def test_cyclic_frame_kernel_is_the_python_loop(seed, n_side, n_sats, lpc, beams, avoidance, n_slots, with_prior):
+    snap = _grid_snap(n_side, n_sats, lpc, beams, seed, avoidance)
+    rng = np.random.default_rng(seed)
+    links = np.flatnonzero(rng.random(snap.n_links) < 0.6)
+    prior = None
+    if with_prior:
+        prior = _frames_equal(snap, links[: links.size // 2], n_slots, avoidance, seed)
+        links = links[links.size // 2:]
+    _frames_equal(snap, links, n_slots, avoidance, seed, prior)
+
+
+def test_round_robin_frame_on_a_paper_snapshot_is_the_python_loop(paper_snapshot):
+    from lmcsn_opt.baselines.hopping import frame_length, serving_links
+
+    cfg, scene, eph, ues = paper_snapshot
+    snap = snapshot.build_snapshot(scene, eph, 1)
+    serve = serving_links(snap, cfg)
+    links = serve[serve >= 0]
+    F = frame_length(snap, links, cfg)
+    alpha = _frames_equal(snap, links, F, "intra_satellite", snap.index)
+    _frames_equal(snap, np.arange(snap.n_target_links, snap.n_links), F, "intra_satellite", snap.index, alpha)
