@@ -197,7 +197,9 @@ def window_slots(cfg, F: int, serve_link: np.ndarray, active_cells: np.ndarray) 
 
 
 def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndarray | None = None) -> EvalResult:
-    """Run the PF scheduler over the window for one decision. required_bits [ue] (inf = full buffer)."""
+    """Run the PF scheduler over the window for one decision. required_bits [ue] (inf = full buffer).
+    When every UE with data is backlogged (full-buffer traffic) and user_plane.full_buffer_evaluation is
+    "time_shares", PF's long-run time shares (full_buffer) give the served bits without a slot loop."""
     cfg = snap.scene.cfg
     up = cfg.user_plane
     T = cfg.time.snapshot_s
@@ -214,7 +216,18 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
     remaining = np.where(np.isinf(required_bits[act]), np.inf, required_bits[act] * scale)
     a_cell = ues.cell[act]
     a_point = ues.point[act]
-    bw = snap.scene.bandwidth_hz
+    fb_all = act.size > 0 and np.isinf(required_bits[act]).all() and decision.in_beam != "bandwidth_pf"
+    if fb_all and up.full_buffer_evaluation == "event":
+        # every UE with data is backlogged: the same PF, event by event over (cell, sample point) groups
+        # (kernels.pf_backlogged; docs/MODEL.md "Full buffer")
+        a_served, a_avg = pf_schedule_backlogged(snap, decision, radio, a_cell, a_point, avg[act], n_win)
+        served[act] = a_served / scale
+        active_slots[act] = n_win
+        avg *= (1.0 - 1.0 / up.pf_time_constant_slots) ** n_win  # the idle UEs' averages decay
+        np.maximum(avg, PF_AVG_FLOOR_BPS, out=avg)
+        avg[act] = a_avg
+        return _result(snap, radio, ues, required_bits, served, active_slots * slot / scale, avg,
+                       full_buffer(snap, decision, radio, ues))
     # rates per frame slot of the active UEs (0 where their cell is unlit)
     rate = np.zeros((F, act.size))
     for f in range(F):
@@ -239,17 +252,23 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
     avg[idle] *= (1.0 - 1.0 / up.pf_time_constant_slots) ** n_win  # every UE's average decays every slot
     np.maximum(avg, PF_AVG_FLOOR_BPS, out=avg)
     avg[act] = a_avg
+    return _result(snap, radio, ues, required_bits, served, active_slots * slot / scale, avg,
+                   full_buffer(snap, decision, radio, ues))
+
+
+def _result(snap, radio, ues, required_bits, served, active_s, avg, fb) -> EvalResult:
+    T = snap.scene.cfg.time.snapshot_s
     req_cell = np.bincount(ues.cell, weights=np.where(np.isinf(required_bits), 0.0, required_bits),
                            minlength=snap.scene.n_cells)
     if np.isinf(required_bits).any():
         req_cell = np.full(snap.scene.n_cells, np.inf)
     off_cell = np.bincount(ues.cell, weights=served, minlength=snap.scene.n_cells)
-    fb = full_buffer(snap, decision, radio, ues)
     return EvalResult(
-        required_bits=required_bits, served_bits=served, active_s=active_slots * slot / scale,
+        required_bits=required_bits, served_bits=served, active_s=active_s,
         cell_required_bps=req_cell / T, cell_offered_bps=off_cell / T, lit_share=radio.lit_share,
         serve_link=radio.serve_link, energy_j=radio.energy_j, pf_avg_bps=avg,
-        cell_capacity_bps=fb.cell_capacity_bps, user_se_bps_per_hz=fb.user_rate_bps / bw, ue_count=fb.ue_count,
+        cell_capacity_bps=fb.cell_capacity_bps, user_se_bps_per_hz=fb.user_rate_bps / snap.scene.bandwidth_hz,
+        ue_count=fb.ue_count,
     )
 
 
@@ -316,6 +335,36 @@ def pf_schedule(rate: np.ndarray, cell: np.ndarray, remaining: np.ndarray, avg: 
     pf_cells(np.ascontiguousarray(rate, dtype=np.float64), cell_start, remaining, a_avg, int(n_slots),
              float(slot_s), 1.0 - 1.0 / tc_slots, 1.0 / tc_slots, a_served, a_active)
     return a_served, a_active, a_avg
+
+
+def pf_schedule_backlogged(snap, decision, radio: FrameRadio, cell: np.ndarray, point: np.ndarray, avg: np.ndarray,
+                           n_slots: int):
+    """PF over n_slots slots for UEs that are all backlogged (full buffer), UE i at sample point point[i]
+    of cell cell[i]: kernels.pf_backlogged, the scheduler of pf_schedule run event
+    by event (the rates of a (cell, point) group are shared, the averages decay together). Returns
+    (served bits [ue], final PF averages [ue]); tests/test_kernels.py holds it against pf_schedule."""
+    from .kernels import pf_backlogged
+
+    cfg = snap.scene.cfg
+    P = snap.scene.n_points
+    n = cell.size
+    a_avg = np.maximum(np.asarray(avg, dtype=float), PF_AVG_FLOOR_BPS)
+    served = np.zeros(n)
+    if n == 0:
+        return served, a_avg
+    key = cell.astype(np.int64) * P + point
+    heap = np.lexsort((np.arange(n), a_avg, key))  # by group, then (average, index): each group a min-heap
+    gkey, gstart = np.unique(key[heap], return_index=True)
+    group_ustart = np.r_[gstart, n].astype(np.int64)
+    gcell = gkey // P
+    cstart = np.flatnonzero(np.r_[True, gcell[1:] != gcell[:-1]])
+    cell_gstart = np.r_[cstart, gkey.size].astype(np.int64)
+    F = radio.serve_link.shape[0]
+    rate_g = np.array([slot_rates(snap, decision, radio, f, gcell, gkey % P) for f in range(F)]).reshape(F, -1)
+    tc = cfg.user_plane.pf_time_constant_slots
+    pf_backlogged(np.ascontiguousarray(rate_g), cell_gstart, group_ustart, heap.astype(np.int64), a_avg, int(n_slots),
+                  float(cfg.time.slot_s), 1.0 - 1.0 / tc, 1.0 / tc, served)
+    return served, a_avg
 
 
 def pf_schedule_reference(rate: np.ndarray, cell: np.ndarray, remaining: np.ndarray, avg: np.ndarray, n_slots: int,

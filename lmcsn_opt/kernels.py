@@ -164,3 +164,76 @@ def cyclic_slots(n_slots, offset, B, mode_none, order, bounds, cls_start, active
                 n_lit += 1
         for x in range(n_lit):
             owner[lit_now[x]] = fixed[lit_now[x]]
+
+
+@njit(cache=True, nogil=True)
+def _sift_down(heap, a, b, key):
+    """Restore the min-heap heap[a:b] (UE indices ordered by (key[i], i)) after its root's key grew."""
+    n = b - a
+    j = 0
+    while True:
+        l = 2 * j + 1
+        if l >= n:
+            return
+        r = l + 1
+        c = l
+        if r < n:
+            il, ir = heap[a + l], heap[a + r]
+            if key[ir] < key[il] or (key[ir] == key[il] and ir < il):
+                c = r
+        ij, ic = heap[a + j], heap[a + c]
+        if key[ic] < key[ij] or (key[ic] == key[ij] and ic < ij):
+            heap[a + j] = ic
+            heap[a + c] = ij
+            j = c
+        else:
+            return
+
+
+@njit(cache=True, nogil=True)
+def pf_backlogged(rate_g, cell_gstart, group_ustart, heap, scaled_avg, n_slots, slot_s, decay, inv_tc, served):
+    """Proportional fair over n_slots slots when every UE is backlogged, event by event: the same
+    scheduler as pf_cells, without touching every UE in every slot.
+
+    UEs at one sample point of a cell (a group g) have the same rate rate_g[f, g] in every frame slot.
+    Every UE's average decays by the same factor each slot, so the averages are kept as scaled_avg
+    R_i / decay^t (only the winner's changes in a slot) and the PF winner of a group is its UE with the
+    smallest scaled average (ties: the lowest index), the top of the group's heap
+    heap[group_ustart[g]:group_ustart[g + 1]]; the cell's winner is the group top with the largest
+    rate / average (ties: the lowest index), as in pf_cells. Groups of cell c are
+    cell_gstart[c]:cell_gstart[c + 1]. scaled_avg [ue] (initial averages) ends as the final averages;
+    served [ue] is added to."""
+    F = rate_g.shape[0]
+    inv_d = 1.0 / decay
+    n_cells = cell_gstart.size - 1
+    for c in range(n_cells):
+        g0, g1 = cell_gstart[c], cell_gstart[c + 1]
+        inv_e = 1.0  # 1 / decay^(slots so far)
+        for t in range(n_slots):
+            f = t % F
+            inv_e *= inv_d
+            if inv_e > 1e150:  # re-base: the scaled averages become the true ones (order unchanged)
+                e = 1.0 / inv_e
+                for x in range(group_ustart[g0], group_ustart[g1]):
+                    scaled_avg[heap[x]] *= e
+                inv_e = 1.0
+            best = 0.0
+            win = -1
+            wg = -1
+            for g in range(g0, g1):
+                r = rate_g[f, g]
+                if r > 0:
+                    i = heap[group_ustart[g]]
+                    m = r / scaled_avg[i]
+                    if m > best or (m == best and win >= 0 and i < win):
+                        best = m
+                        win = i
+                        wg = g
+            if win >= 0:
+                bits = rate_g[f, wg] * slot_s
+                served[win] += bits
+                scaled_avg[win] += ((bits / slot_s) * inv_tc) * inv_e
+                _sift_down(heap, group_ustart[wg], group_ustart[wg + 1], scaled_avg)
+        e = 1.0 / inv_e
+        for x in range(group_ustart[g0], group_ustart[g1]):
+            scaled_avg[heap[x]] *= e

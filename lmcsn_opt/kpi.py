@@ -284,10 +284,20 @@ def hop_wait_slots(lit: np.ndarray) -> np.ndarray:
     A gap of g slots between consecutive lit slots contributes g (g - 1) / 2 slot-waits."""
     F, C = lit.shape
     out = np.full(C, np.nan)
-    for c in np.flatnonzero(lit.any(axis=0)):
-        s = np.flatnonzero(lit[:, c])
-        gaps = np.diff(np.r_[s, s[0] + F])
-        out[c] = np.sum(gaps * (gaps - 1) / 2) / F
+    c, f = np.nonzero(np.asarray(lit).T)  # lit slots, by cell and then slot
+    if c.size == 0:
+        return out
+    first = np.r_[True, c[1:] != c[:-1]]
+    last = np.r_[c[1:] != c[:-1], True]
+    nxt = np.empty_like(f)
+    nxt[:-1] = f[1:]
+    nxt[last] = f[first] + F  # each cell's last lit slot wraps to its first in the next frame
+    gaps = nxt - f
+    # integer slot-waits (exact in float64 whatever the order of the sum)
+    waits = np.bincount(c, weights=gaps * (gaps - 1) / 2, minlength=C)
+    on = np.zeros(C, dtype=bool)
+    on[c] = True
+    out[on] = waits[on] / F
     return out
 
 

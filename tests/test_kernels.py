@@ -105,3 +105,73 @@ def test_round_robin_frame_on_a_paper_snapshot_is_the_python_loop(paper_snapshot
     F = frame_length(snap, links, cfg)
     alpha = _frames_equal(snap, links, F, "intra_satellite", snap.index)
     _frames_equal(snap, np.arange(snap.n_target_links, snap.n_links), F, "intra_satellite", snap.index, alpha)
+
+
+def test_full_buffer_event_scheduler_equals_the_slot_loop_per_ue(paper_snapshot):
+    # full-buffer traffic on a paper snapshot (ue300: 300 UEs per cell, 1500 in hotspots; UEs of every
+    # 8th cell): PF event by event over (cell, point) groups serves every UE what the slot loop serves,
+    # within 0.5 % (measured: identical bits), and leaves the same PF averages
+    import dataclasses
+
+    cfg, scene, eph, ues = paper_snapshot
+    snap = snapshot.build_snapshot(scene, eph, 1)
+    dec, _ = scheme.make("round_robin", cfg).decide(snap, None)
+    keep = (ues.cell % 8 == 0) | np.isin(ues.cell, scene.hotspots)
+    sub = ues.subset(keep)
+    req = np.full(sub.n, np.inf)
+    out = {}
+    for mode in ("event", "slot_loop"):
+        c = dataclasses.replace(cfg, user_plane=dataclasses.replace(cfg.user_plane, full_buffer_evaluation=mode))
+        s = dataclasses.replace(snap, scene=dataclasses.replace(scene, cfg=c))
+        out[mode] = evaluate.evaluate(s, dec, sub, req)
+    a, b = out["event"], out["slot_loop"]
+    assert sub.n > 80_000 and (b.served_bits > 0).mean() > 0.9
+    assert np.array_equal(a.served_bits > 0, b.served_bits > 0)
+    on = b.served_bits > 0
+    assert np.max(np.abs(a.served_bits[on] / b.served_bits[on] - 1)) <= 0.005
+    assert a.served_bits.sum() == pytest.approx(b.served_bits.sum(), rel=1e-9)
+    assert np.allclose(a.pf_avg_bps, b.pf_avg_bps, rtol=1e-9)
+    assert np.array_equal(a.active_s, b.active_s)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), F=st.integers(1, 6), n_slots=st.integers(1, 3000))
+def test_backlogged_kernel_is_the_slot_kernel_on_toys(seed, F, n_slots):
+    # groups of identical UEs (same rates), random initial averages, ties of equal rates across groups
+    from lmcsn_opt.kernels import pf_backlogged
+
+    rng = np.random.default_rng(seed)
+    n_cells = int(rng.integers(1, 4))
+    sizes = rng.integers(1, 6, size=(n_cells, 3))
+    gcell = np.repeat(np.arange(n_cells), 3)
+    g_of_ue = np.repeat(np.arange(gcell.size), sizes.ravel())
+    rate_g = rng.choice([0.0, 1e6, 2e6, 3.3e6], size=(F, gcell.size))
+    avg0 = rng.choice([1.0, 5e4, 2e6], size=g_of_ue.size)
+    served_ref, _, avg_ref = evaluate.pf_schedule(rate_g[:, g_of_ue], gcell[g_of_ue], np.full(g_of_ue.size, np.inf),
+                                                  avg0, n_slots, 1e-3, 100.0)
+    heap = np.lexsort((np.arange(g_of_ue.size), avg0, g_of_ue)).astype(np.int64)
+    ustart = np.r_[np.searchsorted(g_of_ue[heap], np.arange(gcell.size)), g_of_ue.size].astype(np.int64)
+    cstart = np.r_[np.arange(n_cells) * 3, gcell.size].astype(np.int64)
+    served, avg = np.zeros(g_of_ue.size), avg0.astype(float).copy()
+    pf_backlogged(rate_g, cstart, ustart, heap, avg, n_slots, 1e-3, 0.99, 0.01, served)
+    assert np.allclose(served, served_ref, rtol=1e-12, atol=0.0)
+    assert np.allclose(avg, avg_ref, rtol=1e-9)
+
+
+def _hop_wait_loop(lit):
+    F, C = lit.shape
+    out = np.full(C, np.nan)
+    for c in np.flatnonzero(lit.any(axis=0)):
+        s = np.flatnonzero(lit[:, c])
+        gaps = np.diff(np.r_[s, s[0] + F])
+        out[c] = np.sum(gaps * (gaps - 1) / 2) / F
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), F=st.integers(1, 60), C=st.integers(1, 40), p=st.floats(0.0, 1.0))
+def test_hop_wait_vectorised_is_the_loop(seed, F, C, p):
+    from lmcsn_opt.kpi import hop_wait_slots
+
+    lit = np.random.default_rng(seed).random((F, C)) < p
+    assert np.array_equal(hop_wait_slots(lit), _hop_wait_loop(lit), equal_nan=True)
