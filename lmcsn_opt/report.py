@@ -163,6 +163,15 @@ def _plt():
     return plt
 
 
+def cdf_points(x_sorted: np.ndarray, n_max: int = 4000):
+    """(x, F(x)) of the empirical CDF of sorted samples, at most n_max of its steps (evenly spaced in rank,
+    the first and last included): a figure of 40 M samples drawn from 4000 of them looks the same and
+    does not hold gigabytes of plot paths."""
+    n = x_sorted.size
+    idx = np.unique(np.round(np.linspace(0, n - 1, min(n, n_max))).astype(np.int64)) if n else np.zeros(0, np.int64)
+    return x_sorted[idx], (idx + 1) / n
+
+
 def _save(fig, path: Path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
@@ -184,7 +193,7 @@ def write_study_figures(out: Path, results) -> list[str]:
         for cp in res.cp_runs:
             x = np.sort(kpi.access_capacity(cp.records))
             if x.size:
-                ax.plot(x, np.arange(1, x.size + 1) / x.size, label=f"{res.cfg.scenario} / {cp.name}")
+                ax.plot(*cdf_points(x), label=f"{res.cfg.scenario} / {cp.name}")
     ax.set_xlabel("successfully accessed UEs per cell per snapshot")
     ax.set_ylabel("CDF")
     ax.set_title("access capacity")
@@ -217,7 +226,7 @@ def write_figures(out: Path, result) -> list[str]:
     for run in result.runs:
         x = np.sort(kpi.user_experienced_data_rate(run.records))
         if x.size:
-            ax.plot(x, np.arange(1, x.size + 1) / x.size, label=run.name)
+            ax.plot(*cdf_points(x), label=run.name)
     ax.set_xscale("log")
     ax.set_xlabel("user experienced data rate (Mbit/s)")
     ax.set_ylabel("CDF")
@@ -248,7 +257,7 @@ def write_figures(out: Path, result) -> list[str]:
         for name, x in curves:
             x = np.sort(np.asarray(x, dtype=float)[np.isfinite(x)])
             if x.size:
-                ax.plot(x, np.arange(1, x.size + 1) / x.size, label=name)
+                ax.plot(*cdf_points(x), label=name)
         if log:
             ax.set_xscale("symlog", linthresh=1.0)
         ax.set_xlabel(xlabel)
