@@ -3,10 +3,10 @@
 A scenario's user plane is sequential in time (traffic backlog, PF averages, scheme state), so the
 parallelism of a run on one machine comes from (a) building the physical-layer snapshots in their own
 process and (b) splitting the schemes of the scenarios that share that physical layer into chains
-that run side by side. A snapshot (about 290 MB for the reference study, mostly the sparse gain
-matrices) is built once and placed in a ring of shared-memory slots; every consumer maps the slot
-read-only (no copy, no pickling of the arrays: pickle protocol 5 with out-of-band buffers; only a small
-skeleton travels through a queue) and releases it when its chains are done with the snapshot. The
+that run side by side. A snapshot (about 12 MB for the reference study; the link gains are computed
+by each consumer for the links it lights) is built once and placed in a ring of shared-memory slots;
+every consumer maps the slot read-only (no copy, no pickling of the arrays: pickle protocol 5 with
+out-of-band buffers; only a small skeleton travels through a queue) and releases it when its chains are done with the snapshot. The
 slots are reused, so their pages are faulted in once per process, not once per snapshot.
 
 Results are those of the in-process run: each scheme keeps its own state, every random draw comes
