@@ -17,6 +17,7 @@ Msg4 (gNB processing, 1 slot, RTT): done at t_o + 4 slots + 2 RTT + 2 t_gNB + t_
 
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +56,21 @@ class RachResult:
     collisions: np.ndarray  # [ue] attempts that collided
 
 
+def _lone(key: np.ndarray, n_keys: int | None = None) -> np.ndarray:
+    """[i] whether key[i] (in [0, n_keys)) occurs once in key."""
+    if key.size < 2:
+        return np.ones(key.size, dtype=bool)
+    if n_keys is not None and n_keys <= 8 * key.size:
+        return np.bincount(key, minlength=n_keys)[key] == 1
+    o = np.argsort(key)
+    ks = key[o]
+    eq = ks[1:] == ks[:-1]
+    dup = np.zeros(key.size, dtype=bool)
+    dup[o[1:][eq]] = True
+    dup[o[:-1][eq]] = True
+    return ~dup
+
+
 def simulate(arrival_s: np.ndarray, group: np.ndarray, rtt_s: np.ndarray, p: RachParams, rng: np.random.Generator,
              deadline_s: np.ndarray | None = None) -> RachResult:
     """Random access of many UEs at once, vectorised over UEs and occasions.
@@ -62,7 +78,10 @@ def simulate(arrival_s: np.ndarray, group: np.ndarray, rtt_s: np.ndarray, p: Rac
     arrival_s [ue]: when each UE starts the procedure; group [ue]: its preamble pool (e.g. its service
     cell: UEs of different groups never collide); rtt_s [ue]: round-trip time; deadline_s [ue]: the
     latest allowed completion time (inf: none): an attempt that could not complete by then is not made
-    and the procedure fails. Occasions at k * period_s in every group."""
+    and the procedure fails. Occasions at k * period_s in every group.
+
+    Occasions are taken in time order; the UEs transmitting in one occasion draw their preambles in UE
+    order, then those that collided and retry draw their backoffs."""
     n = arrival_s.size
     arrival_s = np.asarray(arrival_s, dtype=float)
     rtt_s = np.broadcast_to(np.asarray(rtt_s, dtype=float), (n,))
@@ -76,27 +95,69 @@ def simulate(arrival_s: np.ndarray, group: np.ndarray, rtt_s: np.ndarray, p: Rac
     occ = np.ceil(arrival_s / p.period_s - 1e-9).astype(np.int64)  # next occasion index
     t_proc = p.procedure_s(rtt_s)
     pending = occ * p.period_s + t_proc <= deadline  # an attempt must be able to complete in time
-    gid = np.unique(group, return_inverse=True)[1].astype(np.int64)
-    while pending.any():
-        k = occ[pending].min()
-        tx = np.flatnonzero(pending & (occ == k))
-        pre = rng.integers(0, p.n_preambles, tx.size)
-        key = gid[tx] * p.n_preambles + pre
-        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-        alone = cnt[inv] == 1
-        attempts[tx] += 1
+    group = np.asarray(group)
+    if group.dtype.kind in "iu" and 0 <= group.min() and group.max() < 4 * n + 4096:
+        gid = group.astype(np.int64)  # small non-negative pool ids: their own keys
+    else:
+        gid = np.unique(group, return_inverse=True)[1].astype(np.int64).reshape(n)
+    n_pre = p.n_preambles
+    g_max = int(gid.max())
+    # first attempts: by occasion, UE order within an occasion
+    first = np.flatnonzero(pending)
+    f_occ = occ[first]
+    if first.size and int(f_occ.max()) - int(f_occ.min()) < 2**15:  # a stable sort of small integers is a radix sort
+        f_occ = (f_occ - f_occ.min()).astype(np.int16)
+    first = first[np.argsort(f_occ, kind="stable")]
+    f_occ = occ[first]
+    brk = np.flatnonzero(f_occ[1:] != f_occ[:-1]) + 1
+    b_lo = np.r_[0, brk] if first.size else np.zeros(0, dtype=np.int64)
+    b_hi = np.r_[brk, first.size] if first.size else np.zeros(0, dtype=np.int64)
+    b_occ = f_occ[b_lo]
+    n_blk = b_lo.size
+    bi = 0  # next block of first attempts
+    retries: dict = {}  # occasion -> [arrays of UEs retrying in it]
+    heap: list = []  # their occasions
+
+    def collided(k, bad):
+        """The UEs of occasion k that collided: retry after a backoff unless exhausted or too late."""
+        collisions[bad] += 1
+        retry = bad[attempts[bad] < p.max_transmissions]
         t_occ = k * p.period_s
+        t_next = t_occ + t_proc[retry] + rng.random(retry.size) * p.backoff_s
+        o = np.maximum(np.ceil(t_next / p.period_s - 1e-9).astype(np.int64), k + 1)
+        on = o * p.period_s + t_proc[retry] <= deadline[retry]
+        retry, o = retry[on], o[on]
+        if retry.size == 0:
+            return
+        lo, hi = int(o.min()), int(o.max())
+        for oc in (range(lo, hi + 1) if hi - lo < 16 else np.unique(o).tolist()):
+            ue = retry if lo == hi else retry[o == oc]  # in UE order
+            if ue.size:
+                if oc not in retries:
+                    retries[oc] = []
+                    heapq.heappush(heap, oc)
+                retries[oc].append(ue)
+
+    while bi < n_blk or heap:
+        r_min = heap[0] if heap else None
+        # one occasion: its retries and first attempts, in UE order
+        if r_min is not None and (bi >= n_blk or r_min <= b_occ[bi]):
+            k = heapq.heappop(heap)
+            parts = retries.pop(k)
+            if bi < n_blk and b_occ[bi] == k:
+                parts.append(first[b_lo[bi]:b_hi[bi]])
+                bi += 1
+            tx = np.sort(np.concatenate(parts)) if len(parts) > 1 else parts[0]
+        else:
+            k = b_occ[bi]
+            tx = first[b_lo[bi]:b_hi[bi]]
+            bi += 1
+        pre = rng.integers(0, n_pre, tx.size)
+        alone = _lone(gid[tx] * n_pre + pre, (g_max + 1) * n_pre)
+        attempts[tx] += 1
         ok = tx[alone]
         success[ok] = True
-        done[ok] = t_occ + t_proc[ok]
-        pending[ok] = False
-        bad = tx[~alone]
-        collisions[bad] += 1
-        out = attempts[bad] >= p.max_transmissions
-        pending[bad[out]] = False
-        retry = bad[~out]
-        t_next = t_occ + t_proc[retry] + rng.random(retry.size) * p.backoff_s
-        occ[retry] = np.maximum(np.ceil(t_next / p.period_s - 1e-9).astype(np.int64), k + 1)
-        late = occ[retry] * p.period_s + t_proc[retry] > deadline[retry]
-        pending[retry[late]] = False
+        done[ok] = k * p.period_s + t_proc[ok]
+        if not alone.all():
+            collided(k, tx[~alone])
     return RachResult(success, attempts, done, done - arrival_s, collisions)

@@ -154,6 +154,20 @@ def slot_rates(snap, decision, radio: FrameRadio, f: int, cells: np.ndarray, poi
     return out
 
 
+def ue_slot_rates(snap, decision, radio: FrameRadio, cell: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """[frame slot, ue] rate of UE i (at sample point point[i] of cell cell[i]) in every frame slot: computed
+    once per (cell, sample point) group (UEs there share their rates) and gathered per UE."""
+    P = snap.scene.n_points
+    F = radio.serve_link.shape[0]
+    key = cell.astype(np.int64) * P + point
+    gkey, inv = np.unique(key, return_inverse=True)
+    gcell, gpoint = gkey // P, gkey % P
+    rate_g = np.empty((F, gkey.size))
+    for f in range(F):
+        rate_g[f] = slot_rates(snap, decision, radio, f, gcell, gpoint)
+    return np.take(rate_g, inv.ravel(), axis=1)
+
+
 def full_buffer(snap, decision, radio: FrameRadio, ues) -> FullBuffer:
     """Full-buffer throughput of a decision without a slot loop: with every UE backlogged and rates that
     repeat with the frame, proportional fair converges to equal time shares (Kelly 1997; the PF
@@ -229,9 +243,7 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
         return _result(snap, radio, ues, required_bits, served, active_slots * slot / scale, avg,
                        full_buffer(snap, decision, radio, ues))
     # rates per frame slot of the active UEs (0 where their cell is unlit)
-    rate = np.zeros((F, act.size))
-    for f in range(F):
-        rate[f] = slot_rates(snap, decision, radio, f, a_cell, a_point)
+    rate = ue_slot_rates(snap, decision, radio, a_cell, a_point)
     in_beam_info = None
     if decision.in_beam == "bandwidth_pf":
         from .formulations.bandwidth import pf_shares

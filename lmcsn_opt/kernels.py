@@ -26,10 +26,23 @@ def pf_cells(rate, cell_start, remaining, avg, n_slots, slot_s, decay, inv_tc, s
     rate [F, ue]; remaining, avg, served, active [ue] are updated in place."""
     F = rate.shape[0]
     n_cells = cell_start.size - 1
+    lit = np.zeros(F, dtype=np.bool_)
     for c in range(n_cells):
         a, b = cell_start[c], cell_start[c + 1]
+        for f in range(F):  # frame slots in which some UE of the cell has a rate
+            lit[f] = False
+            for i in range(a, b):
+                if rate[f, i] > 0:
+                    lit[f] = True
+                    break
         for t in range(n_slots):
             f = t % F
+            if not lit[f]:  # no winner possible: only the counts and the decay
+                for i in range(a, b):
+                    if remaining[i] > 0:
+                        active[i] += 1.0
+                    avg[i] *= decay
+                continue
             best = 0.0
             win = -1
             for i in range(a, b):

@@ -24,12 +24,12 @@ plane); a session arriving to an idle UE triggers initial access (initial preamb
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import access, seeds, traffic
-from .antenna import direction_cosines
 from .constants import SPEED_OF_LIGHT_MPS, db_to_lin
 
 CONTROL_PLANE_SCHEMES = ("nearest", "ssb_plan_nearest")
@@ -47,6 +47,19 @@ class SsbPlan:
     rsrp_dbm: np.ndarray  # [cell, 2] RSRP from each provider (-inf: none)
     n_slots: int
 
+    # A plan made by _lazy_plan computes sinr_lin and rsrp_dbm when they are first read (nearest never reads
+    # those of its own plans, which it only passes on in its state); copies and pickles hold them computed.
+    def __getattr__(self, name):
+        make = self.__dict__.get("_make") if name in ("sinr_lin", "rsrp_dbm") else None
+        if make is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        self.__dict__["sinr_lin"], self.__dict__["rsrp_dbm"] = make()
+        del self.__dict__["_make"]
+        return self.__dict__[name]
+
+    def __getstate__(self):
+        return {f: getattr(self, f) for f in self.__dataclass_fields__}  # a lazy plan's computed, in field order
+
 
 def bcell_elevation(snap) -> np.ndarray:
     """Elevation [interf, bcell] of every interfering satellite at every broadcast cell centre."""
@@ -56,59 +69,191 @@ def bcell_elevation(snap) -> np.ndarray:
     return np.arcsin(np.clip(-np.einsum("sbk,bk->sb", d, up) / np.linalg.norm(d, axis=-1), -1, 1))
 
 
-def ssb_plan(snap, n_providers: int) -> SsbPlan:
-    """Assign each broadcast cell to its n_providers nearest satellites, sweep each satellite's cells
-    over SSB slots with beams_per_satellite broadcast beams per slot (secondary providers avoid the
-    primary's slot where they can), and compute SSB-SINR and RSRP at every service cell."""
+def _snap_cached(snap, key, make):
+    """make(), computed once per snapshot object and key: what both control-plane schemes of a chain need
+    from the same snapshot (runner.step_schemes steps them one after the other on one Snapshot). Only the
+    newest snapshot is kept (by weak reference, so a snapshot is never kept alive here)."""
+    ref = _CACHE.get("snap")
+    if ref is None or ref() is not snap:
+        try:
+            _CACHE["snap"] = weakref.ref(snap)
+        except TypeError:  # not weak-referenceable: no cache
+            return make()
+        _CACHE["data"] = {}
+    data = _CACHE["data"]
+    if key not in data:
+        data[key] = make()
+    return data[key]
+
+
+_CACHE: dict = {}
+
+
+def _bcell_order(snap):
+    """bcell_elevation and the satellites of every broadcast cell by decreasing elevation."""
+    el = bcell_elevation(snap)
+    return el, np.argsort(-el, axis=0)
+
+
+def _sweep_slots(providers: np.ndarray, k_eff: int, B: int, n_rows: int) -> np.ndarray:
+    """SSB slot of every (bcell, role) provider: each satellite sweeps its broadcast cells in bcell order
+    over slots of B beams, role 0 first (slot = rank // B), then role 1, each in the first slot with room
+    that is not the primary's slot of the same cell."""
+    nb = providers.shape[0]
+    slot_of = -np.ones((nb, 2), dtype=np.int64)
+    if k_eff == 0:
+        return slot_of
+    b0 = np.flatnonzero(providers[:, 0] >= 0)
+    r0 = providers[b0, 0]
+    o = np.argsort(r0, kind="stable")
+    first = np.searchsorted(r0[o], r0[o], side="left")
+    rank = np.empty(b0.size, dtype=np.int64)
+    rank[o] = np.arange(b0.size) - first
+    slot_of[b0, 0] = rank // B
+    if k_eff < 2:
+        return slot_of
+    b1 = np.flatnonzero(providers[:, 1] >= 0)
+    if b1.size == 0:
+        return slot_of
+    r1 = providers[b1, 1]
+    n0 = np.bincount(r0, minlength=n_rows)
+    n1 = np.bincount(r1, minlength=n_rows)
+    width = int(((n0 + n1) // B).max()) + 3
+    load = np.zeros((n_rows, width), dtype=np.int64)  # beams of each satellite in each slot
+    np.add.at(load, (r0, rank // B), 1)
+    avoid = slot_of[b1, 0]
+    o1 = np.argsort(r1, kind="stable")  # the role-1 cells of each satellite in bcell order
+    rs = r1[o1]
+    t = np.arange(rs.size) - np.searchsorted(rs, rs, side="left")  # turn of each within its satellite
+    for step_ in range(int(t.max()) + 1):  # one turn of every satellite at a time (satellites are independent)
+        i = o1[t == step_]
+        r = r1[i]
+        free = load[r] < B
+        free[np.arange(i.size), np.maximum(avoid[i], 0)] &= avoid[i] < 0
+        s = np.argmax(free, axis=1)
+        load[r, s] += 1
+        slot_of[b1[i], 1] = s
+    return slot_of
+
+
+def _plan_beams(snap, n_providers: int):
+    """The broadcast beams of ssb_plan: (providers, beam_row, beam_bcell, beam_role, beam_slot, n_slots)."""
     sc = snap.scene
     nb = sc.bcells.size
-    el = bcell_elevation(snap)
+    el, order_all = _snap_cached(snap, "bcell_order", lambda: _bcell_order(snap))
     k_eff = min(n_providers, el.shape[0])  # fewer visible satellites than providers wanted
-    order = np.argsort(-el, axis=0)[:k_eff]  # [k_eff, bcell]
+    order = order_all[:k_eff]  # [k_eff, bcell]
     ok = el[order, np.arange(nb)[None, :]] >= sc.mask_rad
     providers = -np.ones((nb, 2), dtype=np.int64)
     providers[:, :k_eff] = np.where(ok, order, -1).T
     B = sc.cfg.broadcast_beams.beams_per_satellite
-    slot_of = -np.ones((nb, 2), dtype=np.int64)
-    load: dict[tuple[int, int], int] = {}
-    for role in range(k_eff):
-        for b in np.flatnonzero(providers[:, role] >= 0):
-            r = int(providers[b, role])
-            avoid = slot_of[b, 0] if role == 1 else -1
-            s = 0
-            while load.get((r, s), 0) >= B or s == avoid:
-                s += 1
-            load[(r, s)] = load.get((r, s), 0) + 1
-            slot_of[b, role] = s
+    slot_of = _sweep_slots(providers, k_eff, B, el.shape[0])
     has = providers >= 0
     beam_row = providers[has]
-    beam_bcell = np.nonzero(has)[0]
-    beam_role = np.nonzero(has)[1]
+    beam_bcell, beam_role = np.nonzero(has)
     beam_slot = slot_of[has]
     n_slots = int(beam_slot.max() + 1) if beam_slot.size else 0
-    # received SSB SNR [beam, cell] at the service-cell centres
+    return providers, beam_row, beam_bcell, beam_role, beam_slot, n_slots
+
+
+def _plan_sinr(sc, pos, axes, path_gain_lin, nz, beam_row, beam_bcell, beam_role, beam_slot, n_slots):
+    """SSB-SINR and RSRP [cell, 2] of the beams of ssb_plan; pos, axes: of the beams' satellites
+    (snap.sat_pos_m[beam_row], snap.sat_axes[beam_row]); nz: snap.path_gain_lin != 0.
+
+    Only what the plan needs is evaluated: the received power of a beam at a cell matters only where the
+    beam's slot is that of one of the cell's providers (the SSB-SINR) and its satellite has a non-zero
+    path gain (0 elsewhere: it adds nothing to the slot total). The direction cosines are those of
+    antenna.direction_cosines (the same BLAS products on the same operands), taken at those pairs."""
+    nb = sc.bcells.size
+    nc = sc.n_cells
+    sinr = np.zeros((nc, 2))
+    rsrp = np.full((nc, 2), -np.inf)
+    nbeam = beam_row.size
+    if nbeam == 0:
+        return sinr, rsrp
     arr = sc.broadcast_array
-    u, v, w = direction_cosines(snap.sat_pos_m[beam_row], snap.sat_axes[beam_row], sc.cell_pos_m)
-    ub, vb, _ = direction_cosines(snap.sat_pos_m[beam_row], snap.sat_axes[beam_row], sc.bcell_pos_m)
-    u0, v0 = ub[np.arange(beam_row.size), beam_bcell], vb[np.arange(beam_row.size), beam_bcell]
-    g = arr.gain_lin(u, v, w, u0[:, None], v0[:, None])
-    rx = sc.broadcast_beam_power_w * g * snap.path_gain_lin[beam_row].astype(float) / sc.noise_w  # [beam, cell]
-    total = np.zeros((max(n_slots, 1), sc.n_cells))
-    np.add.at(total, beam_slot, rx)
-    sinr = np.zeros((sc.n_cells, 2))
-    rsrp = np.full((sc.n_cells, 2), -np.inf)
-    n_re = sc.bandwidth_hz / (sc.cfg.kpi.subcarrier_spacing_khz * 1e3)
+    pts, bpts = sc.cell_pos_m, sc.bcell_pos_m
+    # antenna.direction_cosines, products: [beam, cell] toward the cells, [beam, bcell] toward the bcells
+    s2 = np.einsum("sk,sk->s", pos, pos)
+    ea = [np.einsum("sk,sk->s", axes[:, i, :], pos) for i in range(3)]
+    jb = np.arange(nbeam)
+    pb2 = np.einsum("pk,pk->p", bpts, bpts)[beam_bcell]
+    rb = np.sqrt(np.maximum(s2 + pb2 - 2.0 * (pos @ bpts.T)[jb, beam_bcell], 0.0))
+    u0 = ((axes[:, 0, :] @ bpts.T)[jb, beam_bcell] - ea[0]) / rb  # steering toward each beam's bcell
+    v0 = ((axes[:, 1, :] @ bpts.T)[jb, beam_bcell] - ea[1]) / rb
+    # the (beam, cell) pairs that matter, beam-major (the slot totals add in beam order, as np.add.at did)
     beam_of = -np.ones((nb, 2), dtype=np.int64)
-    beam_of[beam_bcell, beam_role] = np.arange(beam_row.size)
+    beam_of[beam_bcell, beam_role] = jb
+    jc = beam_of[sc.cell_bcell]  # [cell, 2] beam of each provider of the cell's bcell
+    need = np.zeros((n_slots, nc), dtype=bool)
     for role in range(2):
-        j = beam_of[sc.cell_bcell, role]
+        on = jc[:, role] >= 0
+        need[beam_slot[jc[on, role]], np.flatnonzero(on)] = True
+    mask = nz[beam_row]
+    mask &= need[beam_slot]
+    cnt = np.count_nonzero(mask, axis=1)  # pairs of each beam
+    flat = np.flatnonzero(mask)  # j * nc + c, ascending
+    base = np.repeat(jb * nc, cnt)
+    pc = flat - base
+    # rng = sqrt(max(|r|^2 + |p|^2 - 2 r.p, 0)); u, v, w = (a_i.p - a_i.r) / rng (same operations, in place)
+    rng = np.repeat(s2, cnt)
+    rng += np.einsum("pk,pk->p", pts, pts)[pc]
+    rng -= 2.0 * (pos @ pts.T).ravel()[flat]
+    np.maximum(rng, 0.0, out=rng)
+    np.sqrt(rng, out=rng)
+    uvw = []
+    for i in range(3):
+        x = (axes[:, i, :] @ pts.T).ravel()[flat]
+        x -= np.repeat(ea[i], cnt)
+        x /= rng
+        uvw.append(x)
+    g = arr.gain_lin(*uvw, np.repeat(u0, cnt), np.repeat(v0, cnt))
+    # rx = broadcast_beam_power_w * g * path gain / noise
+    g *= sc.broadcast_beam_power_w
+    g *= path_gain_lin.ravel()[np.repeat(beam_row * nc, cnt) + pc]
+    g /= sc.noise_w
+    rx = g
+    total = np.bincount(np.repeat(beam_slot * nc, cnt) + pc, weights=rx, minlength=n_slots * nc).reshape(n_slots, nc)
+    n_re = sc.bandwidth_hz / (sc.cfg.kpi.subcarrier_spacing_khz * 1e3)
+    for role in range(2):
+        j = jc[:, role]
         on = j >= 0
         cells = np.flatnonzero(on)
-        s = rx[j[on], cells]
+        q = j[on] * nc + cells
+        at = np.minimum(np.searchsorted(flat, q), max(flat.size - 1, 0))
+        s = np.where(flat[at] == q, rx[at], 0.0) if flat.size else np.zeros(q.size)
         sinr[cells, role] = s / (1.0 + total[beam_slot[j[on]], cells] - s)
         with np.errstate(divide="ignore"):
             rsrp[cells, role] = 10 * np.log10(s * sc.noise_w / n_re) + 30.0
+    return sinr, rsrp
+
+
+def _sinr_inputs(snap, beam_row):
+    return (snap.scene, snap.sat_pos_m[beam_row], snap.sat_axes[beam_row], snap.path_gain_lin,
+            _snap_cached(snap, "path_gain_nonzero", lambda: snap.path_gain_lin != 0))
+
+
+def ssb_plan(snap, n_providers: int) -> SsbPlan:
+    """Assign each broadcast cell to its n_providers nearest satellites, sweep each satellite's cells
+    over SSB slots with beams_per_satellite broadcast beams per slot (secondary providers avoid the
+    primary's slot where they can), and compute SSB-SINR and RSRP at every service cell."""
+    providers, beam_row, beam_bcell, beam_role, beam_slot, n_slots = _plan_beams(snap, n_providers)
+    sinr, rsrp = _plan_sinr(*_sinr_inputs(snap, beam_row), beam_row, beam_bcell, beam_role, beam_slot, n_slots)
     return SsbPlan(beam_row, beam_bcell, beam_slot, providers, sinr, rsrp, n_slots)
+
+
+def _lazy_plan(snap, n_providers: int) -> SsbPlan:
+    """ssb_plan, with its SSB-SINR and RSRP computed when first read (from copies of what it needs of the
+    snapshot)."""
+    providers, beam_row, beam_bcell, beam_role, beam_slot, n_slots = _plan_beams(snap, n_providers)
+    sc, pos, axes, path_gain_lin, nz = _sinr_inputs(snap, beam_row)
+    # copies only: the plan outlives the snapshot, whose arrays may be views of shared memory (pipeline)
+    inputs = (sc, pos, axes, path_gain_lin.copy(), nz)
+    plan = object.__new__(SsbPlan)
+    plan.__dict__.update(beam_row=beam_row, beam_bcell=beam_bcell, beam_slot=beam_slot, providers=providers,
+                         n_slots=n_slots,
+                         _make=lambda: _plan_sinr(*inputs, beam_row, beam_bcell, beam_role, beam_slot, n_slots))
+    return plan
 
 
 def _ids(sat_id: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -161,6 +306,29 @@ def cho_execution_s(t_loss_s: float, u01: np.ndarray, cfg) -> np.ndarray:
     return np.minimum(t_loss_s - m.t1_window_s * u + ttt, t_loss_s)
 
 
+def _rows_of(sat_id: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Row in sat_id of each satellite id (-1: none or not in sat_id)."""
+    out = -np.ones(ids.shape, dtype=np.int64)
+    if sat_id.size == 0:
+        return out
+    lut = -np.ones(int(max(sat_id.max(), 0)) + 1, dtype=np.int64)
+    lut[sat_id] = np.arange(sat_id.size)
+    m = (ids >= 0) & (ids < lut.size)
+    out[m] = lut[ids[m]]
+    return out
+
+
+def _connected_in(s_ue: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """The UEs, in UE order and once each, that have a session where sel [session] is true."""
+    u = np.sort(s_ue[sel])
+    return u[np.r_[True, u[1:] != u[:-1]]] if u.size else u
+
+
+def _count(cells: np.ndarray, n: int) -> np.ndarray:
+    """[n] occurrences of each cell index (what np.add.at(x, cells, 1) adds: integers, exact in float)."""
+    return np.bincount(cells, minlength=n)
+
+
 @dataclass
 class CpState:
     serving_sat: np.ndarray | None = None  # [cell] satellite id serving each cell (-1: none)
@@ -191,8 +359,8 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
     k, t_k = snap.index, snap.time_s
     T = cfg.time.snapshot_s
     m = cfg.mobility
-    n_prov = 1 if scheme == "nearest" else 2
-    plan = ssb_plan(snap, n_prov)
+    # nearest does not read the SSB-SINR of its plan (only passes the plan on): computed when read
+    plan = _lazy_plan(snap, 1) if scheme == "nearest" else ssb_plan(snap, 2)
     sat_id = snap.sat_interf
     prov_ids = _ids(sat_id, plan.providers)  # [bcell, 2]
     cell_prov = prov_ids[sc.cell_bcell]  # [cell, 2] satellite ids
@@ -216,8 +384,7 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
             keep = (cell_prov == state.serving_sat[:, None]).any(axis=1) & (state.serving_sat >= 0)
             serving = np.where(keep, state.serving_sat, by_rsrp)
     # one-way delay from each cell to its serving satellite
-    row_of = {int(s): i for i, s in enumerate(sat_id)}
-    srow = np.array([row_of.get(int(s), -1) for s in serving])
+    srow = _rows_of(sat_id, serving)
     d = np.full(nc, np.nan)
     on = srow >= 0
     d[on] = snap.slant_m[srow[on], np.flatnonzero(on)].astype(float) / SPEED_OF_LIGHT_MPS
@@ -225,12 +392,17 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
     sess = state.sessions or traffic.initial_state(ues, cfg, t_k)
     connected = np.zeros(ues.n, dtype=bool)
     connected[sess.s_ue] = True
-    s_ue, s_start, s_dur = traffic.new_sessions(cfg, ues.n, k, t_k)
+    sess_cell = ues.cell[sess.s_ue]  # cell of each running session's UE
+    t = cfg.traffic
+    s_ue, s_start, s_dur = _snap_cached(snap, ("sessions", cfg.study.seed, T, t.session_interarrival_s,
+                                               t.session_mean_duration_s, ues.n, k, t_k),
+                                        lambda: traffic.new_sessions(cfg, ues.n, k, t_k))
     ends = s_start + s_dur
     run = ends > t_k + T
-    new_state_sess = traffic.TrafficState(sess.backlog_bits, np.concatenate([sess.s_ue[sess.s_end_s > t_k + T], s_ue[run]]),
-                                          np.concatenate([sess.s_end_s[sess.s_end_s > t_k + T], ends[run]]),
-                                          np.concatenate([sess.s_rate_bps[sess.s_end_s > t_k + T], np.zeros(run.sum())]))
+    stay = sess.s_end_s > t_k + T
+    new_state_sess = traffic.TrafficState(sess.backlog_bits, np.concatenate([sess.s_ue[stay], s_ue[run]]),
+                                          np.concatenate([sess.s_end_s[stay], ends[run]]),
+                                          np.concatenate([sess.s_rate_bps[stay], np.zeros(run.sum())]))
     rng_ra = seeds.rng_for(cfg.study.seed, k, seeds.ACCESS)
     rng_ho = seeds.rng_for(cfg.study.seed, k, seeds.HANDOVER)
     ra_att = np.zeros(nc)
@@ -244,11 +416,12 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
     if state.serving_sat is not None:
         # a cell whose source is gone with no satellite to take over: every connected UE fails
         lost = (state.serving_sat >= 0) & (serving < 0)
-        c_lost = ues.cell[connected & lost[ues.cell]]
-        np.add.at(ho_tot, c_lost, 1)
-        np.add.at(ho_fail, c_lost, 1)
+        if lost.any():
+            c_lost = ues.cell[_connected_in(sess.s_ue, lost[sess_cell])]
+            ho_tot += _count(c_lost, nc)
+            ho_fail += _count(c_lost, nc)
         ho_cell = (serving != state.serving_sat) & (state.serving_sat >= 0) & (serving >= 0)
-        ues_ho = np.flatnonzero(connected & ho_cell[ues.cell])
+        ues_ho = _connected_in(sess.s_ue, ho_cell[sess_cell])
         if ues_ho.size:
             c = ues.cell[ues_ho]
             rtt = 2 * d[c]
@@ -282,11 +455,11 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
                 deadline = np.where(weak, np.minimum(deadline, t_k - T + m.handover_time_limit_s), deadline)
             res = access.simulate(start, c, rtt, p, rng_ho, deadline_s=np.where(prepared, deadline, -np.inf))
             ok = res.success & prepared
-            np.add.at(ho_tot, c, 1)
-            np.add.at(ho_fail, c[~ok], 1)
-            np.add.at(ho_fail_a4, c[~prepared], 1)
-            np.add.at(ra_att, c[prepared], 1)
-            np.add.at(ra_ok, c[ok], 1)
+            ho_tot += _count(c, nc)
+            ho_fail += _count(c[~ok], nc)
+            ho_fail_a4 += _count(c[~prepared], nc)
+            ra_att += _count(c[prepared], nc)
+            ra_ok += _count(c[ok], nc)
             interruption = (res.done_s - start)[ok]
             exec_s = start[ok]
     # --- initial access of sessions arriving to idle UEs (first new session per idle UE)
@@ -299,8 +472,8 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
         has_sat = np.isfinite(d[c])
         p = access.rach_params(cfg, handover=False)
         res = access.simulate(ia_t[has_sat], c[has_sat], 2 * d[c[has_sat]], p, rng_ra)
-        np.add.at(ra_att, c, 1)
-        np.add.at(ra_ok, c[has_sat][res.success], 1)
+        ra_att += _count(c, nc)
+        ra_ok += _count(c[has_sat][res.success], nc)
         lat = res.latency_s[res.success]
     rec = CpRecord(index=k, ra_attempts=ra_att, ra_success=ra_ok, ho_total=ho_tot, ho_failed=ho_fail, ho_failed_a4=ho_fail_a4,
                    interruption_s=interruption, ho_exec_s=exec_s, access_latency_s=lat)
