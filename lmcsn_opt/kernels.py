@@ -39,8 +39,8 @@ def pf_cells(rate, cell_start, remaining, avg, n_slots, slot_s, decay, inv_tc, s
             f = t % F
             if not lit[f]:  # no winner possible: only the counts and the decay
                 for i in range(a, b):
-                    if remaining[i] > 0:
-                        active[i] += 1.0
+                    active[i] += 1.0 if remaining[i] > 0 else 0.0
+                for i in range(a, b):
                     avg[i] *= decay
                 continue
             best = 0.0
