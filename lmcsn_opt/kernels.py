@@ -219,8 +219,15 @@ def pf_backlogged(rate_g, cell_gstart, group_ustart, heap, scaled_avg, n_slots, 
     F = rate_g.shape[0]
     inv_d = 1.0 / decay
     n_cells = cell_gstart.size - 1
+    lit = np.zeros(F, dtype=np.bool_)
     for c in range(n_cells):
         g0, g1 = cell_gstart[c], cell_gstart[c + 1]
+        for f in range(F):  # frame slots in which the cell is lit
+            lit[f] = False
+            for g in range(g0, g1):
+                if rate_g[f, g] > 0:
+                    lit[f] = True
+                    break
         inv_e = 1.0  # 1 / decay^(slots so far)
         for t in range(n_slots):
             f = t % F
@@ -230,6 +237,8 @@ def pf_backlogged(rate_g, cell_gstart, group_ustart, heap, scaled_avg, n_slots, 
                 for x in range(group_ustart[g0], group_ustart[g1]):
                     scaled_avg[heap[x]] *= e
                 inv_e = 1.0
+            if not lit[f]:
+                continue
             best = 0.0
             win = -1
             wg = -1
