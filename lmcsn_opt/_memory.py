@@ -20,3 +20,19 @@ def keep_freed_memory() -> bool:
                     and libc.mallopt(M_TOP_PAD, 256 << 20))
     except (OSError, AttributeError):
         return False
+
+
+def return_freed_memory() -> bool:
+    """Undo keep_freed_memory (glibc's defaults: large blocks mmapped, the heap trimmed) and hand what is
+    free back now: for the report, which holds a few large arrays once instead of churning per snapshot,
+    so that its peak is its working set rather than the high-water mark of the heap."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        ok = bool(libc.mallopt(M_MMAP_MAX, 65536) and libc.mallopt(M_TRIM_THRESHOLD, 128 * 1024)
+                  and libc.mallopt(M_TOP_PAD, 0))
+        libc.malloc_trim(0)
+        return ok
+    except (OSError, AttributeError):
+        return False

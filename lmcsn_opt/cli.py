@@ -19,6 +19,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 from .config import ConfigError, load_study
+from ._memory import return_freed_memory  # noqa: E402
 
 
 class _Parser(argparse.ArgumentParser):
@@ -172,6 +173,7 @@ def cmd_run(args) -> int:
     manifest["recomputed"] = [p for d in done for p in d["recomputed"]]
     store.write_manifest(out, manifest)
     t_rep = __import__("time").perf_counter()
+    return_freed_memory()
     files, rows, extras = report.regenerate(out, study, names, schemes, n)
     manifest.update(files=files, complete=True, finished_utc=dt.datetime.now(dt.timezone.utc).isoformat(),
                     report_wall_s=__import__("time").perf_counter() - t_rep)
@@ -202,6 +204,7 @@ def cmd_report(args) -> int:
     if study.sha256 != m.get("study_sha256"):
         raise ConfigError("RUN_DIR", str(out), "a run whose study.toml is the one it ran (it was edited since)")
     try:
+        return_freed_memory()
         files, rows, extras = report.regenerate(out, study, m["scenarios"], m["schemes"], m["snapshots_requested"])
     except FileNotFoundError as exc:
         raise ConfigError("RUN_DIR", str(out), f"a complete run store ({exc}); rerun with `lmcsn run ... --resume`") \

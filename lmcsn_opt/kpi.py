@@ -87,8 +87,15 @@ def cp_samples(kpi_id: str, cp_recs) -> np.ndarray:
             "handover_failure_rate": handover_failure_rate}[kpi_id](cp_recs)
 
 
-def _cat(recs, name):
-    return np.concatenate([np.asarray(getattr(r, name), dtype=float) for r in recs]) if recs else np.zeros(0)
+def _cat(recs, name, dtype=float):
+    """One array (float64 by default) of a field over the records, filled in place (no per-record copies)."""
+    sizes = [np.size(getattr(r, name)) for r in recs]
+    out = np.empty(int(sum(sizes)), dtype=dtype)
+    i = 0
+    for r, n in zip(recs, sizes):
+        out[i:i + n] = np.ravel(getattr(r, name))
+        i += n
+    return out
 
 
 def n_asset_coverage(recs) -> np.ndarray:
@@ -165,10 +172,13 @@ def peak_data_rate(cfg) -> np.ndarray:
     return np.array([r])
 
 
-def user_experienced_data_rate(recs) -> np.ndarray:
+def user_experienced_data_rate(recs, dtype=float) -> np.ndarray:
     """Per-UE throughput while it has data (served bits / time with data), Mbit/s; samples over the
-    UEs with data in each snapshot (ITU-R M.2410: the 5th percentile is the KPI)."""
-    return _cat(recs, "ue_rate_bps") / 1e6
+    UEs with data in each snapshot (ITU-R M.2410: the 5th percentile is the KPI). float64 by default
+    (the KPI); float32 halves the memory of a figure's samples."""
+    x = _cat(recs, "ue_rate_bps", dtype)
+    x /= 1e6
+    return x
 
 
 def unmet_capacity(recs) -> np.ndarray:
@@ -257,10 +267,11 @@ def samples(kpi: str, recs, cfg, area_m2: float) -> np.ndarray:
     raise KeyError(kpi)
 
 
-def summarise(x) -> dict[str, float]:
+def summarise(x, consume: bool = False) -> dict[str, float]:
     """p5/p50/p95/mean over the finite samples, and their count n. ``x`` may be (values, weights) for
     samples that stand for several (integer weights, e.g. UEs at one point): the percentiles are then
-    those of the expanded sample (inverted CDF), the mean weighted, n the total weight."""
+    those of the expanded sample (inverted CDF), the mean weighted, n the total weight. ``consume``: x
+    (a float64 array) may be reordered in place (no copy of a large sample)."""
     if isinstance(x, tuple):
         v, w = (np.asarray(a, dtype=float) for a in x)
         ok = np.isfinite(v) & (w > 0)
@@ -270,12 +281,18 @@ def summarise(x) -> dict[str, float]:
         p5, p50, p95 = np.percentile(v, [5, 50, 95], weights=w, method="inverted_cdf")
         return {"p5": float(p5), "p50": float(p50), "p95": float(p95), "mean": float(np.average(v, weights=w)),
                 "n": int(round(w.sum()))}
+    given = x
     x = np.asarray(x, dtype=float)
-    x = x[np.isfinite(x)]
+    fin = np.isfinite(x)
+    if not fin.all():
+        x = x[fin]
+    del fin
     if x.size == 0:
         return {"p5": np.nan, "p50": np.nan, "p95": np.nan, "mean": np.nan, "n": 0}
-    p5, p50, p95 = np.percentile(x, [5, 50, 95])
-    return {"p5": float(p5), "p50": float(p50), "p95": float(p95), "mean": float(x.mean()), "n": int(x.size)}
+    mean = float(x.mean())  # before the percentiles may reorder x
+    in_place = (consume and x.flags.writeable) or x is not given
+    p5, p50, p95 = np.percentile(x, [5, 50, 95], overwrite_input=in_place)
+    return {"p5": float(p5), "p50": float(p50), "p95": float(p95), "mean": mean, "n": int(x.size)}
 
 
 def hop_wait_slots(lit: np.ndarray) -> np.ndarray:

@@ -184,16 +184,14 @@ def _cell_polys(scene):
     return [cellmod.boundary_deg(c)[:, ::-1] for c in scene.cells]  # (lon, lat)
 
 
-def write_study_figures(out: Path, results) -> list[str]:
+def write_study_figures(out: Path, curves) -> list[str]:
     """Figures across the scenarios of a run: CDF of access capacity per cell for every control-plane
-    scheme and every UE density (scenario)."""
+    scheme and every UE density (scenario). curves: [(scenario, control-plane scheme, sorted samples)]."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4))
-    for res in results:
-        for cp in res.cp_runs:
-            x = np.sort(kpi.access_capacity(cp.records))
-            if x.size:
-                ax.plot(*cdf_points(x), label=f"{res.cfg.scenario} / {cp.name}")
+    for scen, name, x in curves:
+        if x.size:
+            ax.plot(*cdf_points(x), label=f"{scen} / {name}")
     ax.set_xlabel("successfully accessed UEs per cell per snapshot")
     ax.set_ylabel("CDF")
     ax.set_title("access capacity")
@@ -224,7 +222,8 @@ def write_figures(out: Path, result) -> list[str]:
     written = []
     fig, ax = plt.subplots(figsize=(6, 4))
     for run in result.runs:
-        x = np.sort(kpi.user_experienced_data_rate(run.records))
+        x = kpi.user_experienced_data_rate(run.records, np.float32)  # a figure: float32, sorted in place
+        x.sort()
         if x.size:
             ax.plot(*cdf_points(x), label=run.name)
     ax.set_xscale("log")
@@ -369,23 +368,27 @@ def regenerate(out: Path, study, scenarios: list, schemes: list, n_snapshots: di
     decisions.csv, figures/. Returns the files written (relative to out)."""
     from . import runner
 
-    results = runner.load_results(out, study, scenarios, schemes, n_snapshots)
-    rows, extras, solve_rows, files = [], {}, [], []
-    for res in results:
+    rows, extras, solve_rows, files, curves = [], {}, [], [], []
+    plots = figures
+    for name in scenarios:  # one scenario's records in memory at a time
+        res = runner.load_results(out, study, [name], schemes, n_snapshots)[0]
         rows += runner.kpi_rows(res)
         for r in res.runs:
             solve_rows += [{"scenario": res.cfg.scenario, "scheme": r.name, **row} for row in r.solves]
-    if figures:
-        try:
-            for res in results:
+        curves += [(name, cp.name, np.sort(kpi.access_capacity(cp.records))) for cp in res.cp_runs]
+        if plots:
+            try:
                 files += write_figures(out, res)
-            if any(r.cp_runs for r in results):
-                files += write_study_figures(out, results)
-        except ImportError:
-            import sys
+            except ImportError:
+                plots = False
+        del res
+    if plots and curves:
+        files += write_study_figures(out, curves)
+    if figures and not plots:
+        import sys
 
-            print("lmcsn: warning: matplotlib is not installed; figures skipped (pip install lmcsn-opt[plots])",
-                  file=sys.stderr)
+        print("lmcsn: warning: matplotlib is not installed; figures skipped (pip install lmcsn-opt[plots])",
+              file=sys.stderr)
     figs = [f for f in files if f.startswith("figures/")]
     files += write_tables(out, rows, extras)
     atomic_write_text(out / "decisions.csv", decisions_csv(solve_rows))

@@ -169,12 +169,12 @@ def kpi_rows(result: ScenarioResult) -> list[dict]:
     area = result.scene.target_area_m2
     for run in result.runs:
         for k in kpi.KPI_IDS:
-            s = kpi.summarise(kpi.samples(k, run.records, result.cfg, area))
+            s = kpi.summarise(kpi.samples(k, run.records, result.cfg, area), consume=True)
             rows.append({"scenario": result.cfg.scenario, "scheme": run.name, "kpi": k, "unit": kpi.UNITS[k], **s,
                          "grid": dict(result.cfg.grid), "base": result.cfg.sweep_base or result.cfg.scenario})
     for cp in result.cp_runs:
         for k in kpi.CP_KPI_IDS:
-            s = kpi.summarise(kpi.cp_samples(k, cp.records))
+            s = kpi.summarise(kpi.cp_samples(k, cp.records), consume=True)
             rows.append({"scenario": result.cfg.scenario, "scheme": cp.name, "kpi": k, "unit": kpi.UNITS[k], **s,
                          "grid": dict(result.cfg.grid), "base": result.cfg.sweep_base or result.cfg.scenario})
     return rows
