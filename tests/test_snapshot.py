@@ -188,3 +188,13 @@ def test_gain_entries_equal_the_array_model(paper):
         assert np.all(got[~vis] == 0)
         # float32 angles: 1e-3 relative near the main lobe, 1e-6 of the peak in deep nulls
         assert np.allclose(got[vis], ref[vis], rtol=2e-3, atol=1e-6 * ref.max())
+
+
+def test_rx_rows_on_demand_are_the_rows_of_the_full_matrix(paper):
+    # the evaluator's on-demand rows (any subset, any order of satellites) equal the CSR matrix's rows bit for bit
+    cfg, scene, eph, s = paper
+    rng = np.random.default_rng(3)
+    for links in (np.arange(s.n_links), np.sort(rng.choice(s.n_links, 700, replace=False)),
+                  rng.choice(s.n_links, 300, replace=False)):
+        assert np.array_equal(s.rx_rows(links), s.rx_snr[links].toarray())
+    assert s.n_gain_entries == s.rx_snr.nnz == s.gain_lin.nnz
