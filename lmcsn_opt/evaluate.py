@@ -365,7 +365,7 @@ def pf_schedule_backlogged(snap, decision, radio: FrameRadio, cell: np.ndarray, 
     if n == 0:
         return served, a_avg
     key = cell.astype(np.int64) * P + point
-    heap = np.lexsort((np.arange(n), a_avg, key))  # by group, then (average, index): each group a min-heap
+    heap = np.argsort(key, kind="stable")  # UEs by group (the kernel makes each group a heap)
     gkey, gstart = np.unique(key[heap], return_index=True)
     group_ustart = np.r_[gstart, n].astype(np.int64)
     gcell = gkey // P

@@ -180,10 +180,10 @@ def cyclic_slots(n_slots, offset, B, mode_none, order, bounds, cls_start, active
 
 
 @njit(cache=True, nogil=True)
-def _sift_down(heap, a, b, key):
-    """Restore the min-heap heap[a:b] (UE indices ordered by (key[i], i)) after its root's key grew."""
+def _sift_down(heap, a, b, key, j=0):
+    """Restore the min-heap heap[a:b] (UE indices ordered by (key[i], i)) below position j (the root by
+    default, after its key grew)."""
     n = b - a
-    j = 0
     while True:
         l = 2 * j + 1
         if l >= n:
@@ -212,7 +212,7 @@ def pf_backlogged(rate_g, cell_gstart, group_ustart, heap, scaled_avg, n_slots, 
     Every UE's average decays by the same factor each slot, so the averages are kept as scaled_avg
     R_i / decay^t (only the winner's changes in a slot) and the PF winner of a group is its UE with the
     smallest scaled average (ties: the lowest index), the top of the group's heap
-    heap[group_ustart[g]:group_ustart[g + 1]]; the cell's winner is the group top with the largest
+    heap[group_ustart[g]:group_ustart[g + 1]] (the group's UEs in any order: heapified here); the cell's winner is the group top with the largest
     rate / average (ties: the lowest index), as in pf_cells. Groups of cell c are
     cell_gstart[c]:cell_gstart[c + 1]. scaled_avg [ue] (initial averages) ends as the final averages;
     served [ue] is added to."""
@@ -222,6 +222,10 @@ def pf_backlogged(rate_g, cell_gstart, group_ustart, heap, scaled_avg, n_slots, 
     lit = np.zeros(F, dtype=np.bool_)
     for c in range(n_cells):
         g0, g1 = cell_gstart[c], cell_gstart[c + 1]
+        for g in range(g0, g1):  # heapify each group by (average, index)
+            a, b = group_ustart[g], group_ustart[g + 1]
+            for j in range((b - a) // 2 - 1, -1, -1):
+                _sift_down(heap, a, b, scaled_avg, j)
         for f in range(F):  # frame slots in which the cell is lit
             lit[f] = False
             for g in range(g0, g1):

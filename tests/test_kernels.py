@@ -149,7 +149,8 @@ def test_backlogged_kernel_is_the_slot_kernel_on_toys(seed, F, n_slots):
     avg0 = rng.choice([1.0, 5e4, 2e6], size=g_of_ue.size)
     served_ref, _, avg_ref = evaluate.pf_schedule(rate_g[:, g_of_ue], gcell[g_of_ue], np.full(g_of_ue.size, np.inf),
                                                   avg0, n_slots, 1e-3, 100.0)
-    heap = np.lexsort((np.arange(g_of_ue.size), avg0, g_of_ue)).astype(np.int64)
+    heap = rng.permutation(g_of_ue.size)  # each group's UEs in a random order: the kernel heapifies
+    heap = heap[np.argsort(g_of_ue[heap], kind="stable")].astype(np.int64)
     ustart = np.r_[np.searchsorted(g_of_ue[heap], np.arange(gcell.size)), g_of_ue.size].astype(np.int64)
     cstart = np.r_[np.arange(n_cells) * 3, gcell.size].astype(np.int64)
     served, avg = np.zeros(g_of_ue.size), avg0.astype(float).copy()
