@@ -211,10 +211,13 @@ class UserPlaneSection:
     lit_slots_per_ue: float = _opt(2.0, "The window grows (up to max_window_slots and the snapshot) until every cell"
                                    " is lit at least this many times per UE with data in it.", lo=0.0, hi=1000.0)
     max_window_slots: int = _opt(5000, "Upper bound of the simulated window (slots).", lo=1, hi=10_000_000)
-    full_buffer_evaluation: str = _opt("event", "Full-buffer traffic (every UE with data backlogged): the PF"
-                                       " scheduler run event by event over the UEs of each (cell, sample point)"
-                                       " group (event), or slot by slot over every UE (slot_loop, the reference);"
-                                       " the same scheduler, docs/MODEL.md.", choices=("event", "slot_loop"))
+    pf_implementation: str = _opt("event", "How the PF scheduler runs: event by event over the UEs"
+                                  " of each (cell, sample point) group (event; averages equal to the slot loop's"
+                                  " to about 1e-13, so a near-tie may rarely resolve otherwise), the same under"
+                                  " full-buffer traffic and slot by slot over every UE otherwise"
+                                  " (event_full_buffer: kpis.csv bit-identical to the slot loop under session"
+                                  " traffic), or slot by slot always (slot_loop); docs/MODEL.md.",
+                                  choices=("event", "event_full_buffer", "slot_loop"))
     pf_time_constant_slots: float = _opt(100.0, "PF averaging window t_c: R <- (1 - 1/t_c) R + r/t_c every slot.",
                                          "slots", lo=1.0, hi=1e7)
     rate_model: str = _opt("tr36942_shannon", "Link-to-rate mapping: attenuated and truncated Shannon (TR 36.942"

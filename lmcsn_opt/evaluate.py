@@ -212,8 +212,8 @@ def window_slots(cfg, F: int, serve_link: np.ndarray, active_cells: np.ndarray) 
 
 def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndarray | None = None) -> EvalResult:
     """Run the PF scheduler over the window for one decision. required_bits [ue] (inf = full buffer).
-    When every UE with data is backlogged (full-buffer traffic) and user_plane.full_buffer_evaluation is
-    "time_shares", PF's long-run time shares (full_buffer) give the served bits without a slot loop."""
+    user_plane.pf_implementation: the scheduler event by event (pf_schedule_events, default) or slot by
+    slot (pf_schedule); the same decisions (tests/test_kernels.py)."""
     cfg = snap.scene.cfg
     up = cfg.user_plane
     T = cfg.time.snapshot_s
@@ -230,13 +230,14 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
     remaining = np.where(np.isinf(required_bits[act]), np.inf, required_bits[act] * scale)
     a_cell = ues.cell[act]
     a_point = ues.point[act]
-    fb_all = act.size > 0 and np.isinf(required_bits[act]).all() and decision.in_beam != "bandwidth_pf"
-    if fb_all and up.full_buffer_evaluation == "event":
-        # every UE with data is backlogged: the same PF, event by event over (cell, sample point) groups
-        # (kernels.pf_backlogged; docs/MODEL.md "Full buffer")
-        a_served, a_avg = pf_schedule_backlogged(snap, decision, radio, a_cell, a_point, avg[act], n_win)
+    fb_all = act.size > 0 and np.isinf(required_bits[act]).all()
+    if decision.in_beam != "bandwidth_pf" and (up.pf_implementation == "event" or
+                                               (fb_all and up.pf_implementation == "event_full_buffer")):
+        # PF event by event over (cell, sample point) groups (kernels.pf_events; docs/MODEL.md "Evaluation")
+        a_served, a_active, a_avg = pf_schedule_events(snap, decision, radio, a_cell, a_point, remaining, avg[act],
+                                                       n_win)
         served[act] = a_served / scale
-        active_slots[act] = n_win
+        active_slots[act] = a_active
         avg *= (1.0 - 1.0 / up.pf_time_constant_slots) ** n_win  # the idle UEs' averages decay
         np.maximum(avg, PF_AVG_FLOOR_BPS, out=avg)
         avg[act] = a_avg
@@ -349,34 +350,36 @@ def pf_schedule(rate: np.ndarray, cell: np.ndarray, remaining: np.ndarray, avg: 
     return a_served, a_active, a_avg
 
 
-def pf_schedule_backlogged(snap, decision, radio: FrameRadio, cell: np.ndarray, point: np.ndarray, avg: np.ndarray,
-                           n_slots: int):
-    """PF over n_slots slots for UEs that are all backlogged (full buffer), UE i at sample point point[i]
-    of cell cell[i]: kernels.pf_backlogged, the scheduler of pf_schedule run event
-    by event (the rates of a (cell, point) group are shared, the averages decay together). Returns
-    (served bits [ue], final PF averages [ue]); tests/test_kernels.py holds it against pf_schedule."""
-    from .kernels import pf_backlogged
+def pf_schedule_events(snap, decision, radio: FrameRadio, cell: np.ndarray, point: np.ndarray, remaining: np.ndarray,
+                       avg: np.ndarray, n_slots: int):
+    """PF over n_slots slots, UE i at sample point point[i] of cell cell[i] with remaining[i] bits (inf:
+    backlogged; consumed): kernels.pf_events, the scheduler of pf_schedule run event by event (the rates of
+    a (cell, point) group are shared, the averages decay together). Returns (served bits [ue], slots with
+    data [ue], final PF averages [ue]); tests/test_kernels.py holds it against pf_schedule."""
+    from .kernels import pf_events
 
     cfg = snap.scene.cfg
     P = snap.scene.n_points
     n = cell.size
     a_avg = np.maximum(np.asarray(avg, dtype=float), PF_AVG_FLOOR_BPS)
-    served = np.zeros(n)
+    served, active = np.zeros(n), np.zeros(n)
     if n == 0:
-        return served, a_avg
+        return served, active, a_avg
     key = cell.astype(np.int64) * P + point
-    heap = np.argsort(key, kind="stable")  # UEs by group (the kernel makes each group a heap)
+    has = remaining > 0
+    heap = np.argsort(2 * key + ~has, kind="stable")  # by group, its UEs with data first (made a heap there)
     gkey, gstart = np.unique(key[heap], return_index=True)
     group_ustart = np.r_[gstart, n].astype(np.int64)
+    group_live = np.add.reduceat(has[heap], gstart).astype(np.int64)
     gcell = gkey // P
     cstart = np.flatnonzero(np.r_[True, gcell[1:] != gcell[:-1]])
     cell_gstart = np.r_[cstart, gkey.size].astype(np.int64)
     F = radio.serve_link.shape[0]
     rate_g = np.array([slot_rates(snap, decision, radio, f, gcell, gkey % P) for f in range(F)]).reshape(F, -1)
     tc = cfg.user_plane.pf_time_constant_slots
-    pf_backlogged(np.ascontiguousarray(rate_g), cell_gstart, group_ustart, heap.astype(np.int64), a_avg, int(n_slots),
-                  float(cfg.time.slot_s), 1.0 - 1.0 / tc, 1.0 / tc, served)
-    return served, a_avg
+    pf_events(np.ascontiguousarray(rate_g), cell_gstart, group_ustart, group_live, heap.astype(np.int64), a_avg,
+              remaining, int(n_slots), float(cfg.time.slot_s), 1.0 - 1.0 / tc, 1.0 / tc, served, active)
+    return served, active, a_avg
 
 
 def pf_schedule_reference(rate: np.ndarray, cell: np.ndarray, remaining: np.ndarray, avg: np.ndarray, n_slots: int,

@@ -204,28 +204,35 @@ def _sift_down(heap, a, b, key, j=0):
 
 
 @njit(cache=True, nogil=True)
-def pf_backlogged(rate_g, cell_gstart, group_ustart, heap, scaled_avg, n_slots, slot_s, decay, inv_tc, served):
-    """Proportional fair over n_slots slots when every UE is backlogged, event by event: the same
-    scheduler as pf_cells, without touching every UE in every slot.
+def pf_events(rate_g, cell_gstart, group_ustart, group_live, heap, scaled_avg, remaining, n_slots, slot_s, decay,
+              inv_tc, served, active):
+    """Proportional fair over n_slots slots, event by event: the scheduler of pf_cells (the same winners),
+    without touching every UE in every slot.
 
     UEs at one sample point of a cell (a group g) have the same rate rate_g[f, g] in every frame slot.
     Every UE's average decays by the same factor each slot, so the averages are kept as scaled_avg
-    R_i / decay^t (only the winner's changes in a slot) and the PF winner of a group is its UE with the
-    smallest scaled average (ties: the lowest index), the top of the group's heap
-    heap[group_ustart[g]:group_ustart[g + 1]] (the group's UEs in any order: heapified here); the cell's winner is the group top with the largest
-    rate / average (ties: the lowest index), as in pf_cells. Groups of cell c are
+    R_i / decay^t (only the winner's changes in a slot) and the PF winner of a group is its UE with data
+    with the smallest scaled average (ties: the lowest index): the top of the group's heap, the first
+    group_live[g] entries of heap[group_ustart[g]:group_ustart[g + 1]] (the group's UEs with data, in any
+    order: heapified here; UEs without data follow them). The cell's winner is the group top with the
+    largest rate / average (ties: the lowest index), as in pf_cells; it is served min(rate * slot,
+    remaining) bits and leaves its heap when its data runs out. Groups of cell c are
     cell_gstart[c]:cell_gstart[c + 1]. scaled_avg [ue] (initial averages) ends as the final averages;
-    served [ue] is added to."""
+    served and active (slots with data) [ue] are set; remaining [ue] is consumed."""
     F = rate_g.shape[0]
     inv_d = 1.0 / decay
     n_cells = cell_gstart.size - 1
     lit = np.zeros(F, dtype=np.bool_)
+    gend = np.empty(group_live.size, dtype=np.int64)
     for c in range(n_cells):
         g0, g1 = cell_gstart[c], cell_gstart[c + 1]
-        for g in range(g0, g1):  # heapify each group by (average, index)
-            a, b = group_ustart[g], group_ustart[g + 1]
-            for j in range((b - a) // 2 - 1, -1, -1):
-                _sift_down(heap, a, b, scaled_avg, j)
+        for g in range(g0, g1):  # heapify each group's UEs with data by (average, index)
+            a = group_ustart[g]
+            gend[g] = a + group_live[g]
+            for x in range(a, group_ustart[g + 1]):
+                active[heap[x]] = n_slots if x < gend[g] else 0
+            for j in range((gend[g] - a) // 2 - 1, -1, -1):
+                _sift_down(heap, a, gend[g], scaled_avg, j)
         for f in range(F):  # frame slots in which the cell is lit
             lit[f] = False
             for g in range(g0, g1):
@@ -248,7 +255,7 @@ def pf_backlogged(rate_g, cell_gstart, group_ustart, heap, scaled_avg, n_slots, 
             wg = -1
             for g in range(g0, g1):
                 r = rate_g[f, g]
-                if r > 0:
+                if r > 0 and gend[g] > group_ustart[g]:
                     i = heap[group_ustart[g]]
                     m = r / scaled_avg[i]
                     if m > best or (m == best and win >= 0 and i < win):
@@ -256,10 +263,20 @@ def pf_backlogged(rate_g, cell_gstart, group_ustart, heap, scaled_avg, n_slots, 
                         win = i
                         wg = g
             if win >= 0:
-                bits = rate_g[f, wg] * slot_s
+                a = group_ustart[wg]
+                bits = min(rate_g[f, wg] * slot_s, remaining[win])
+                remaining[win] -= bits
                 served[win] += bits
                 scaled_avg[win] += ((bits / slot_s) * inv_tc) * inv_e
-                _sift_down(heap, group_ustart[wg], group_ustart[wg + 1], scaled_avg)
+                if remaining[win] > 0:
+                    _sift_down(heap, a, gend[wg], scaled_avg)
+                else:  # its data ran out in this slot: out of the heap
+                    active[win] = t + 1
+                    last = gend[wg] - 1
+                    heap[a] = heap[last]
+                    heap[last] = win
+                    gend[wg] = last
+                    _sift_down(heap, a, last, scaled_avg)
         e = 1.0 / inv_e
         for x in range(group_ustart[g0], group_ustart[g1]):
             scaled_avg[heap[x]] *= e

@@ -121,7 +121,7 @@ def test_full_buffer_event_scheduler_equals_the_slot_loop_per_ue(paper_snapshot)
     req = np.full(sub.n, np.inf)
     out = {}
     for mode in ("event", "slot_loop"):
-        c = dataclasses.replace(cfg, user_plane=dataclasses.replace(cfg.user_plane, full_buffer_evaluation=mode))
+        c = dataclasses.replace(cfg, user_plane=dataclasses.replace(cfg.user_plane, pf_implementation=mode))
         s = dataclasses.replace(snap, scene=dataclasses.replace(scene, cfg=c))
         out[mode] = evaluate.evaluate(s, dec, sub, req)
     a, b = out["event"], out["slot_loop"]
@@ -134,29 +134,62 @@ def test_full_buffer_event_scheduler_equals_the_slot_loop_per_ue(paper_snapshot)
     assert np.array_equal(a.active_s, b.active_s)
 
 
-@settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), F=st.integers(1, 6), n_slots=st.integers(1, 3000))
-def test_backlogged_kernel_is_the_slot_kernel_on_toys(seed, F, n_slots):
-    # groups of identical UEs (same rates), random initial averages, ties of equal rates across groups
-    from lmcsn_opt.kernels import pf_backlogged
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), F=st.integers(1, 6), n_slots=st.integers(1, 3000), backlog=st.booleans())
+def test_event_kernel_is_the_slot_kernel_on_toys(seed, F, n_slots, backlog):
+    # groups of identical UEs (same rates), random initial averages, ties of equal rates across groups,
+    # finite backlogs that run out mid-window (and UEs without data) or every UE backlogged
+    from lmcsn_opt.kernels import pf_events
 
     rng = np.random.default_rng(seed)
     n_cells = int(rng.integers(1, 4))
     sizes = rng.integers(1, 6, size=(n_cells, 3))
     gcell = np.repeat(np.arange(n_cells), 3)
     g_of_ue = np.repeat(np.arange(gcell.size), sizes.ravel())
+    n = g_of_ue.size
     rate_g = rng.choice([0.0, 1e6, 2e6, 3.3e6], size=(F, gcell.size))
-    avg0 = rng.choice([1.0, 5e4, 2e6], size=g_of_ue.size)
-    served_ref, _, avg_ref = evaluate.pf_schedule(rate_g[:, g_of_ue], gcell[g_of_ue], np.full(g_of_ue.size, np.inf),
-                                                  avg0, n_slots, 1e-3, 100.0)
-    heap = rng.permutation(g_of_ue.size)  # each group's UEs in a random order: the kernel heapifies
-    heap = heap[np.argsort(g_of_ue[heap], kind="stable")].astype(np.int64)
-    ustart = np.r_[np.searchsorted(g_of_ue[heap], np.arange(gcell.size)), g_of_ue.size].astype(np.int64)
+    avg0 = rng.choice([1.0, 5e4, 2e6], size=n)
+    rem0 = np.full(n, np.inf) if backlog else rng.choice([0.0, 1e3, 2e3, 5e4, np.inf], size=n)
+    served_ref, active_ref, avg_ref = evaluate.pf_schedule(rate_g[:, g_of_ue], gcell[g_of_ue], rem0.copy(), avg0,
+                                                           n_slots, 1e-3, 100.0)
+    has = rem0 > 0
+    heap = rng.permutation(n)  # each group's UEs in a random order (those with data first): the kernel heapifies
+    heap = heap[np.argsort(2 * g_of_ue[heap] + ~has[heap], kind="stable")].astype(np.int64)
+    ustart = np.r_[np.searchsorted(g_of_ue[heap], np.arange(gcell.size)), n].astype(np.int64)
+    live = np.add.reduceat(has[heap], ustart[:-1]).astype(np.int64)
     cstart = np.r_[np.arange(n_cells) * 3, gcell.size].astype(np.int64)
-    served, avg = np.zeros(g_of_ue.size), avg0.astype(float).copy()
-    pf_backlogged(rate_g, cstart, ustart, heap, avg, n_slots, 1e-3, 0.99, 0.01, served)
+    served, active, avg, rem = np.zeros(n), np.zeros(n), avg0.astype(float).copy(), rem0.copy()
+    pf_events(rate_g, cstart, ustart, live, heap, avg, rem, n_slots, 1e-3, 0.99, 0.01, served, active)
     assert np.allclose(served, served_ref, rtol=1e-12, atol=0.0)
+    assert np.array_equal(active, active_ref)
     assert np.allclose(avg, avg_ref, rtol=1e-9)
+
+
+def test_event_scheduler_on_paper_snapshots_with_session_traffic(paper_snapshot):
+    # ue300 with its reference traffic, 2 consecutive snapshots (backlogs and PF averages carried): the
+    # event scheduler serves every UE what the slot loop serves, within 0.5 % (measured: identical bits and
+    # active slots), averages within 1e-9
+    import dataclasses
+
+    cfg, scene, eph, ues = paper_snapshot
+    mk = {m: dataclasses.replace(cfg, user_plane=dataclasses.replace(cfg.user_plane, pf_implementation=m))
+          for m in ("event", "slot_loop")}
+    st_ = traffic.initial_state(ues, cfg, float(eph.times_s[0]))
+    pf = {"event": None, "slot_loop": None}
+    for k in range(2):
+        snap = snapshot.build_snapshot(scene, eph, k)
+        req, st_ = traffic.required_bits(cfg, ues, st_, k, float(eph.times_s[k]))
+        dec, _ = scheme.make("round_robin", cfg).decide(snap, None)
+        out = {m: evaluate.evaluate(dataclasses.replace(snap, scene=dataclasses.replace(scene, cfg=c)), dec, ues, req,
+                                    pf[m]) for m, c in mk.items()}
+        a, b = out["event"], out["slot_loop"]
+        on = b.served_bits > 0
+        assert on.sum() > 50_000 and np.array_equal(a.served_bits > 0, on)
+        assert np.max(np.abs(a.served_bits[on] / b.served_bits[on] - 1)) <= 0.005
+        assert np.allclose(a.active_s, b.active_s, rtol=0.005)
+        assert np.allclose(a.pf_avg_bps, b.pf_avg_bps, rtol=1e-9)
+        pf = {m: out[m].pf_avg_bps for m in out}
+        st_ = traffic.after_service(st_, req, b.served_bits)
 
 
 def _hop_wait_loop(lit):
