@@ -154,18 +154,21 @@ def slot_rates(snap, decision, radio: FrameRadio, f: int, cells: np.ndarray, poi
     return out
 
 
+def group_slot_rates(snap, decision, radio: FrameRadio, gcell: np.ndarray, gpoint: np.ndarray) -> np.ndarray:
+    """[frame slot, group] rate in every frame slot of a UE at sample point gpoint[g] of cell gcell[g]."""
+    F = radio.serve_link.shape[0]
+    rate_g = np.empty((F, gcell.size))
+    for f in range(F):
+        rate_g[f] = slot_rates(snap, decision, radio, f, gcell, gpoint)
+    return rate_g
+
+
 def ue_slot_rates(snap, decision, radio: FrameRadio, cell: np.ndarray, point: np.ndarray) -> np.ndarray:
     """[frame slot, ue] rate of UE i (at sample point point[i] of cell cell[i]) in every frame slot: computed
     once per (cell, sample point) group (UEs there share their rates) and gathered per UE."""
     P = snap.scene.n_points
-    F = radio.serve_link.shape[0]
-    key = cell.astype(np.int64) * P + point
-    gkey, inv = np.unique(key, return_inverse=True)
-    gcell, gpoint = gkey // P, gkey % P
-    rate_g = np.empty((F, gkey.size))
-    for f in range(F):
-        rate_g[f] = slot_rates(snap, decision, radio, f, gcell, gpoint)
-    return np.take(rate_g, inv.ravel(), axis=1)
+    gkey, inv = np.unique(cell.astype(np.int64) * P + point, return_inverse=True)
+    return np.take(group_slot_rates(snap, decision, radio, gkey // P, gkey % P), inv.ravel(), axis=1)
 
 
 def full_buffer(snap, decision, radio: FrameRadio, ues) -> FullBuffer:
@@ -231,31 +234,21 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
     a_cell = ues.cell[act]
     a_point = ues.point[act]
     fb_all = act.size > 0 and np.isinf(required_bits[act]).all()
-    if decision.in_beam != "bandwidth_pf" and (up.pf_implementation == "event" or
-                                               (fb_all and up.pf_implementation == "event_full_buffer")):
-        # PF event by event over (cell, sample point) groups (kernels.pf_events; docs/MODEL.md "Evaluation")
-        a_served, a_active, a_avg = pf_schedule_events(snap, decision, radio, a_cell, a_point, remaining, avg[act],
-                                                       n_win)
-        served[act] = a_served / scale
-        active_slots[act] = a_active
-        avg *= (1.0 - 1.0 / up.pf_time_constant_slots) ** n_win  # the idle UEs' averages decay
-        np.maximum(avg, PF_AVG_FLOOR_BPS, out=avg)
-        avg[act] = a_avg
-        return _result(snap, radio, ues, required_bits, served, active_slots * slot / scale, avg,
-                       full_buffer(snap, decision, radio, ues))
-    # rates per frame slot of the active UEs (0 where their cell is unlit)
-    rate = ue_slot_rates(snap, decision, radio, a_cell, a_point)
-    in_beam_info = None
-    if decision.in_beam == "bandwidth_pf":
+    events = up.pf_implementation == "event" or (fb_all and up.pf_implementation == "event_full_buffer")
+    shares = None
+    if decision.in_beam == "bandwidth_pf":  # static band shares; when they fail (recorded), the PF slot loop
         from .formulations.bandwidth import pf_shares
 
-        shares, in_beam_info = pf_shares(a_cell, solver=decision.in_beam_solver)
-        if shares is None:  # recorded; the PF scheduler takes over
-            a_served, a_active, a_avg = pf_schedule(rate, a_cell, remaining, avg[act], n_win, slot,
-                                                    up.pf_time_constant_slots)
-        else:
-            a_served, a_active, a_avg = share_schedule(rate, shares, remaining, avg[act], n_win, slot)
-    else:
+        shares, _ = pf_shares(a_cell, solver=decision.in_beam_solver)
+        events = False
+    if shares is not None:
+        rate = ue_slot_rates(snap, decision, radio, a_cell, a_point)
+        a_served, a_active, a_avg = share_schedule(rate, shares, remaining, avg[act], n_win, slot)
+    elif events:  # PF event by event over (cell, sample point) groups (kernels.pf_events; docs/MODEL.md)
+        a_served, a_active, a_avg = pf_schedule_events(snap, decision, radio, a_cell, a_point, remaining, avg[act],
+                                                       n_win)
+    else:  # PF slot by slot; rates per frame slot of the active UEs (0 where their cell is unlit)
+        rate = ue_slot_rates(snap, decision, radio, a_cell, a_point)
         a_served, a_active, a_avg = pf_schedule(rate, a_cell, remaining, avg[act], n_win, slot,
                                                 up.pf_time_constant_slots)
     served[act] = a_served / scale
@@ -374,10 +367,9 @@ def pf_schedule_events(snap, decision, radio: FrameRadio, cell: np.ndarray, poin
     gcell = gkey // P
     cstart = np.flatnonzero(np.r_[True, gcell[1:] != gcell[:-1]])
     cell_gstart = np.r_[cstart, gkey.size].astype(np.int64)
-    F = radio.serve_link.shape[0]
-    rate_g = np.array([slot_rates(snap, decision, radio, f, gcell, gkey % P) for f in range(F)]).reshape(F, -1)
+    rate_g = group_slot_rates(snap, decision, radio, gcell, gkey % P)
     tc = cfg.user_plane.pf_time_constant_slots
-    pf_events(np.ascontiguousarray(rate_g), cell_gstart, group_ustart, group_live, heap.astype(np.int64), a_avg,
+    pf_events(rate_g, cell_gstart, group_ustart, group_live, heap.astype(np.int64), a_avg,
               remaining, int(n_slots), float(cfg.time.slot_s), 1.0 - 1.0 / tc, 1.0 / tc, served, active)
     return served, active, a_avg
 

@@ -7,21 +7,8 @@ from lmcsn_opt.baselines.hopping import _neighbours, aim_colours, avoids
 
 
 def cyclic_frame_reference(snap, links: np.ndarray, n_slots: int, avoidance: str, offset: int = 0,
-                 prior: np.ndarray | None = None) -> np.ndarray:
-    """Round robin that lights every beam (avoidance ``intra_satellite`` or ``none``, module docstring).
-
-    Every satellite lights m = min(B - beams it already lights in ``prior``, its cells) of the cells of
-    ``links`` in every one of ``n_slots`` slots and visits them in turn.
-    - ``intra_satellite``: a time-reuse-3 pattern. In slot f every satellite serves the colour class
-      (f + offset) mod 3 of the grid's three-colouring (aim_colours), taking its next m cells of that
-      class in turn; a class has no two adjacent cells, and since all satellites serve the same class in
-      a slot, adjacent cells of different satellites are not co-lit either. When the class holds fewer
-      than m cells, the rest of the beams go to the other classes' next cells: first those adjacent to
-      no lit cell, then those adjacent to none of the satellite's own lit cells, then any (no beam is
-      left dark). A cell's lit share is then m / (3 x its class's cells), about m / cells.
-    - ``none``: each satellite's queue (colour class, then aim-cell index) in cyclic windows of m cells.
-    ``prior`` [slot, link]: beams already lit (kept; they count toward budgets and are avoided by the
-    fill). Returns alpha [slot, link]."""
+                           prior: np.ndarray | None = None) -> np.ndarray:
+    """hopping.cyclic_frame as it was, in Python: the same arguments, the same frame."""
     L = snap.n_links
     B = snap.scene.cfg.service_beams.beams_per_satellite
     alpha = np.zeros((n_slots, L), dtype=bool) if prior is None else prior[:n_slots].copy()
