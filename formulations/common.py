@@ -119,8 +119,9 @@ class SolveOutcome:
 
 
 def solve(problem, solver: str, time_limit_s: float, warm_start: bool = False, verbose: bool = False,
-          max_iters: int | None = None) -> SolveOutcome:
-    """Solve a cvxpy problem with one of SOLVERS; never raises for solver trouble."""
+          max_iters: int | None = None, settings: dict | None = None) -> SolveOutcome:
+    """Solve a cvxpy problem with one of SOLVERS; never raises for solver trouble. ``settings``: extra
+    solver options (solver names as keys, e.g. {"clarabel": {"tol_gap_rel": 1e-7}})."""
     import cvxpy as cp
 
     if solver not in SOLVERS:
@@ -143,6 +144,7 @@ def solve(problem, solver: str, time_limit_s: float, warm_start: bool = False, v
         opts["time_limit_secs"] = time_limit_s
         if max_iters:
             opts["max_iters"] = max_iters
+    opts.update((settings or {}).get(solver, {}))
     t0 = time.perf_counter()
     try:
         problem.solve(solver=getattr(cp, _CVXPY_NAME[solver]), warm_start=warm_start, verbose=verbose, **opts)

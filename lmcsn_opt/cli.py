@@ -100,7 +100,7 @@ def cmd_run(args) -> int:
     from .scheme import scheme_names
 
     study = load_study(args.study)
-    names = list(study.scenarios) if args.scenario is None else [study.scenario(args.scenario).scenario]
+    names = list(study.scenarios) if args.scenario is None else study.select(args.scenario)
     first = study.scenario(names[0])
     if args.schemes is None:
         schemes = list(first.schemes.user_plane)
@@ -174,7 +174,8 @@ def cmd_run(args) -> int:
     store.write_manifest(out, manifest)
     t_rep = __import__("time").perf_counter()
     return_freed_memory()
-    files, rows, extras = report.regenerate(out, study, names, schemes, n)
+    files, rows, extras = report.regenerate(out, study, names, schemes, n, results=args.results,
+                                            command=" ".join(["lmcsn"] + __import__("sys").argv[1:]))
     manifest.update(files=files, complete=True, finished_utc=dt.datetime.now(dt.timezone.utc).isoformat(),
                     report_wall_s=__import__("time").perf_counter() - t_rep)
     store.write_manifest(out, manifest)
@@ -183,6 +184,15 @@ def cmd_run(args) -> int:
         print(f"wrote {out}/kpis.csv, kpis.md, kpis.tex, decisions.csv, manifest.json, run.log and"
               f" {sum(f.startswith('figures/') for f in files)} figures")
     return 0
+
+
+def _results_command(args, manifest: dict) -> str:
+    """The commands that regenerate a results page: the run's and this report's."""
+    snaps = manifest.get("snapshots_requested") or {}
+    n = sorted(set(snaps.values())) if isinstance(snaps, dict) else []
+    run = (f"lmcsn run {manifest.get('study_file', 'STUDY')} --schemes {','.join(manifest.get('schemes', []))}"
+           + (f" --snapshots {n[0]}" if len(n) == 1 else "") + f" --out {args.run_dir}")
+    return f"{run}` then `lmcsn report {args.run_dir} --results {args.results}"
 
 
 def cmd_report(args) -> int:
@@ -205,7 +215,8 @@ def cmd_report(args) -> int:
         raise ConfigError("RUN_DIR", str(out), "a run whose study.toml is the one it ran (it was edited since)")
     try:
         return_freed_memory()
-        files, rows, extras = report.regenerate(out, study, m["scenarios"], m["schemes"], m["snapshots_requested"])
+        files, rows, extras = report.regenerate(out, study, m["scenarios"], m["schemes"], m["snapshots_requested"],
+                                                results=args.results, command=_results_command(args, m))
     except FileNotFoundError as exc:
         raise ConfigError("RUN_DIR", str(out), f"a complete run store ({exc}); rerun with `lmcsn run ... --resume`") \
             from None
@@ -347,11 +358,14 @@ def build_parser() -> argparse.ArgumentParser:
     lb.set_defaults(func=cmd_link_budget)
     r = sub.add_parser("run", help="simulate the user plane and write the KPI tables and figures")
     r.add_argument("study")
-    r.add_argument("--scenario", default=None, help="one scenario (default: all of the study)")
+    r.add_argument("--scenario", default=None, help="one scenario, or every seed and grid point of a swept one"
+                   " (default: all of the study)")
     r.add_argument("--schemes", default=None, help="comma-separated user-plane schemes (default: the study's)")
     r.add_argument("--snapshots", type=int, default=None, help="snapshots per scenario (default 30)")
     r.add_argument("--out", default=None, help="run directory (default runs/STUDY_NAME)")
     r.add_argument("--quiet", action="store_true")
+    r.add_argument("--results", default=None, help="also write the results page to this markdown file (as `lmcsn"
+                   " report --results`)")
     r.add_argument("--resume", action="store_true", help="keep valid stored snapshots, compute the rest")
     r.add_argument("--workers", type=int, default=None, help="consumer processes (default: all cores): chains of schemes sharing the snapshots of one producer")
     r.add_argument("--checkpoint-every", type=int, default=10, help="snapshots between state checkpoints")
@@ -362,6 +376,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("report", help="regenerate every table and figure of a run from its stored records")
     rp.add_argument("run_dir")
     rp.add_argument("--quiet", action="store_true")
+    rp.add_argument("--results", default=None, help="also write the results page (KPIs with 95 %% intervals across"
+                    " seeds, solver table, trade-off figure) to this markdown file, e.g. docs/RESULTS.md")
     rp.set_defaults(func=cmd_report)
     c = sub.add_parser("compare", help="formulations x solvers on the same snapshots: solvers.csv/md/tex")
     c.add_argument("study")

@@ -390,11 +390,20 @@ class Study:
     scenarios: dict[str, Config]
 
     def scenario(self, name: str | None = None) -> Config:
+        """A scenario by name; the name of a swept base scenario gives its first grid point."""
         if name is None:
             return next(iter(self.scenarios.values()))
-        if name not in self.scenarios:
-            raise ConfigError("--scenario", name, "one of " + ", ".join(self.scenarios))
-        return self.scenarios[name]
+        return self.scenarios[self.select(name)[0]]
+
+    def select(self, name: str) -> list[str]:
+        """Scenario names for ``--scenario NAME``: the scenario itself, or every grid point of a swept base."""
+        if name in self.scenarios:
+            return [name]
+        points = [k for k, c in self.scenarios.items() if c.sweep_base == name]
+        if not points:
+            bases = list(dict.fromkeys(c.sweep_base for c in self.scenarios.values() if c.sweep_base))
+            raise ConfigError("--scenario", name, "one of " + ", ".join(bases + list(self.scenarios)))
+        return points
 
 
 def _parse_datetime(text: str) -> _dt.datetime:

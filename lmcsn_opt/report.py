@@ -129,7 +129,7 @@ def kpis_latex(rows: list[dict], extras: dict | None = None) -> str:
 
 
 DECISION_HEADER = ("scenario", "scheme", "snapshot", "solver", "status", "objective", "bound", "gap", "compile_s",
-                   "solve_s", "iterations")
+                   "solve_s", "iterations", "rounds", "stop")
 
 
 def decisions_csv(rows: list[dict]) -> str:
@@ -140,7 +140,7 @@ def decisions_csv(rows: list[dict]) -> str:
     for r in rows:
         ob, bd = r.get("objective", np.nan), r.get("bound", np.nan)
         gap = (bd - ob) / abs(bd) if np.isfinite(ob) and np.isfinite(bd) and bd != 0 else np.nan
-        r = {**r, "gap": gap}
+        r = {"rounds": 0, "stop": "", **r, "gap": gap}
         w.writerow([_fmt(r[h], 6) if isinstance(r[h], float) else r[h] for h in DECISION_HEADER])
     return buf.getvalue()
 
@@ -363,9 +363,11 @@ def summary_html(out: Path, rows: list[dict], extras: dict | None, figures: list
     return "\n".join(parts)
 
 
-def regenerate(out: Path, study, scenarios: list, schemes: list, n_snapshots: dict, figures: bool = True) -> list[str]:
+def regenerate(out: Path, study, scenarios: list, schemes: list, n_snapshots: dict, figures: bool = True,
+               results: Path | None = None, command: str = "") -> list[str]:
     """Every table and figure of a run from its stored records (no simulation): kpis.csv/md/tex,
-    decisions.csv, figures/. Returns the files written (relative to out)."""
+    decisions.csv, figures/; with ``results``, the results page there (lmcsn_opt.results). Returns the
+    files written (relative to out; the results page and its figure as given)."""
     from . import runner
 
     rows, extras, solve_rows, files, curves = [], {}, [], [], []
@@ -393,6 +395,10 @@ def regenerate(out: Path, study, scenarios: list, schemes: list, n_snapshots: di
     files += write_tables(out, rows, extras)
     atomic_write_text(out / "decisions.csv", decisions_csv(solve_rows))
     files.append("decisions.csv")
+    if results is not None:
+        from .results import write_results
+
+        files += write_results(Path(results), rows, solve_rows, command)
     atomic_write_text(out / "summary.html", summary_html(out, rows, extras, figs))
     files.append("summary.html")
     for extra in ("solvers.csv", "solvers.md", "solvers.tex"):

@@ -30,6 +30,8 @@ class SolveInfo:
     compile_s: float = 0.0
     solve_s: float = 0.0
     iterations: int = 0
+    rounds: int = 0  # surrogate solves of an iterative method (successive convex approximation); 0 otherwise
+    stop: str = ""  # why the iterations stopped (tolerance, max_rounds, solver)
 
 
 @dataclass(frozen=True)
@@ -92,7 +94,7 @@ def _load_builtin():
 
 
 _BUILTIN_ORDER = ("round_robin", "greedy", "illumination_lp", "illumination_lp_maxmin", "illumination_lp_pf",
-                  "illumination_milp", "power_maxmin", "bandwidth_pf")
+                  "illumination_sca_pf", "illumination_milp", "power_maxmin", "bandwidth_pf")
 
 
 def registry() -> dict[str, _Entry]:

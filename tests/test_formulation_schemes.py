@@ -95,3 +95,38 @@ def test_bandwidth_pf_scheme_marks_its_decision(snap_cfg):
     c = _with(cfg, "bandwidth_pf", base="round_robin")
     dec, _ = scheme.make("bandwidth_pf", c).decide(snap, None)
     assert dec.in_beam == "bandwidth_pf"
+
+
+def test_sca_scheme_on_a_paper_snapshot(snap_cfg):
+    # one MM round on the real instance (2349 cells): a feasible frame of K x ceil(F / K) slots, the round and
+    # its status recorded, and the rounded frame no worse than round robin's pattern in the program's model
+    from lmcsn_opt.formulations import sca
+
+    cfg, snap = snap_cfg
+    c = _with(cfg, "illumination_sca_pf", max_rounds=1, coupling_floor=0.1)
+    dec, _ = scheme.make("illumination_sca_pf", c).decide(snap, None)
+    assert dec.info.status.startswith("optimal") and dec.info.rounds == 1 and dec.info.stop in ("max_rounds",
+                                                                                               "tolerance")
+    assert dec.alpha.shape[0] % 3 == 0
+    check_frame(snap, dec.alpha, strict=False)
+    inst, links = sca.sinr_instance(snap, cfg)
+    rr = sca.geo_mean(inst, sca.pf_value(inst, sca.start_point(inst, 3)))
+    assert dec.info.bound >= rr * (1 - 1e-9)  # MM never goes below its start
+    assert dec.info.objective > 0.95 * dec.info.bound
+
+
+def test_sca_not_installed_or_failed_first_round_falls_back(snap_cfg, monkeypatch):
+    from lmcsn_opt.formulations import sca
+
+    cfg, snap = snap_cfg
+    rr, _ = scheme.make("round_robin", cfg).decide(snap, None)
+    monkeypatch.setattr(sca, "installed_solvers", lambda: ("highs",))
+    dec, _ = scheme.make("illumination_sca_pf", cfg).decide(snap, None)
+    assert dec.info.status == "not_installed; fallback round_robin"
+    assert np.array_equal(dec.alpha, rr.alpha)
+    monkeypatch.setattr(sca, "installed_solvers", lambda: ("clarabel",))
+    monkeypatch.setattr(sca, "solve", lambda p, s, t, **kw: common.SolveOutcome("solver_error: boom", None, np.nan,
+                                                                               0.0, 0.0, 0.0, 0))
+    dec, _ = scheme.make("illumination_sca_pf", cfg).decide(snap, None)
+    assert dec.info.status == "solver_error: boom; fallback round_robin" and dec.info.rounds == 1
+    assert np.array_equal(dec.alpha, rr.alpha)

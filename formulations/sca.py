@@ -1,0 +1,405 @@
+"""Interference-aware, proportional-fair beam illumination by successive convex approximation
+(illumination_sca_pf).
+
+Why: with every beam lit the system is interference-limited (median interference-to-noise ratio about
+6 dB in the reference scenario; 62 % of it from the serving satellite's own other beams), so rates from
+the SNR alone mislead a program; and with rates fixed, a proportional-fair program over time shares
+separates (sum log(r x) = sum log r + sum log x) and returns equal shares, i.e. round robin. Here the
+interference enters the shares.
+
+Model (``SinrInstance``). One serving link per cell (the heuristics' association); the frame is split
+into K slot types (default 3, the colour phases of round robin's reuse-3 pattern), each holding 1/K of
+the slots. x[c, k] in [0, 1] is the share of the slots of type k in which cell c's beam is lit.
+Interference over noise at cell c in type k, and the cell's fluid-model service over the snapshot:
+
+    I[c, k] = b[c] + sum_m x[m, k] G[m, c]          G = received SNR of link m at c's centre (real gains)
+    served[c] = (1/K) sum_k x[c, k] * W T SE(snr[c] / (1 + I[c, k]))
+    maximise  Phi(x) = sum_c w[c] log(min(d[c], served[c]))     (w = UEs of the cell: PF over users)
+    s.t.      sum_{c of satellite s} x[c, k] <= B for every s, k;  0 <= x <= 1
+
+b is the interference of the beams outside the program (other satellites' background beams), taken
+from round robin's frame; SE is the link-to-rate model without its -10 dB cut-off (alpha log2(1+SINR),
+capped at SE_max). Phi is not concave (a share times a rate that falls with the others' shares).
+
+Method: minorise-maximise (MM; Hunter and Lange 2004, Sun, Babu and Palomar, IEEE TSP 2017), a
+successive convex approximation whose surrogate is a global lower bound of Phi tight at the current
+point x0, so Phi never decreases from round to round:
+- log(1 + s / (1 + I)) = log(1 + s + I) - log(1 + I) >= log(1 + s + I) - log(1 + I0) - (I - I0)/(1 + I0)
+  (tangent of the convex -log(1 + I); the difference-of-concave step of Kha, Tuan and Nguyen, IEEE TSP
+  2012): concave in x;
+- log sum_k a_k >= sum_k v_k log(a_k / v_k), v_k = a_k(x0) / sum_j a_j(x0) (Jensen), and
+  log a_k = log x[c, k] + log SE_lb[c, k](x) is concave (log of a positive concave function).
+The surrogate is an exponential-cone program (Clarabel), built with constants every round (see
+``surrogate`` for why not DPP). Start: round robin's pattern (x = 1 - eps in the cell's colour
+phase, eps elsewhere, within the beam budget), so the result is never worse than round robin in the
+fluid model. Stopping rule: stop when a round raises the weighted geometric-mean service exp(Phi / sum
+w) by less than ``tolerance`` (relative), or after ``max_rounds``; the rounds are recorded.
+
+Interferers weaker than ``coupling_floor`` (times the noise) at a cell stay out of the program's rows
+and enter as a constant at the current point (updated every round): they are most entries of G and
+a small share of the interference.
+
+Rounding (``round_types``): per slot type, link l gets round(x[l, k] n_k) of the type's n_k slots
+(every cell with a positive share at least one slot, in its best type), trimmed to the beam budget,
+and placed, largest counts first, in the slots of the type where the interference it receives from and
+causes to the links already placed is smallest. The rounded frame's value is Phi computed exactly per
+slot (binary pattern, the same centre-SINR model); objective and bound are reported as the weighted
+geometric-mean service (Mbit per snapshot), so decisions.csv's gap is the rate the rounding loses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from lmcsn_opt.config import _opt
+from lmcsn_opt.scheme import Decision, SolveInfo, register
+
+from .common import installed_solvers, solve
+
+MBIT = 1e6
+LN2 = float(np.log(2.0))
+# Clarabel's default tolerances (1e-8) end about 1 in 60 surrogates of the toys (and the first round of a
+# hotspot_load snapshot) at reduced accuracy ("optimal_inaccurate"); 1e-7 solves all of them. The MM step only
+# needs a feasible point that raises Phi, which solve_sca checks on the true Phi, not on the solver's word.
+SOLVER_SETTINGS = {"clarabel": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7}}
+
+
+@dataclass(frozen=True)
+class SinrInstance:
+    """An interference-aware illumination instance: one serving link per cell (or a toy)."""
+
+    sat: np.ndarray  # [n] satellite of each link
+    snr: np.ndarray  # [n] SNR of the link at its cell centre (linear)
+    coupling: sp.csr_matrix  # [n, n] received SNR of link m at the centre of link c's cell (zero diagonal)
+    background: np.ndarray  # [n] interference over noise from beams outside the program
+    weight: np.ndarray  # [n] PF weight of each cell (UEs)
+    demand_mbit: np.ndarray  # [n] required Mbit over the snapshot (inf: full buffer)
+    mbit_per_se: float  # Mbit the link delivers over the snapshot per bit/s/Hz of SE when lit in every slot
+    beams_per_sat: int
+    se_alpha: float = 1.0  # SE = min(se_alpha log2(1 + SINR), se_max)
+    se_max: float = np.inf
+    colour: np.ndarray | None = None  # [n] starting slot type of each cell (round robin's phase)
+
+    @property
+    def n(self) -> int:
+        return int(self.sat.size)
+
+
+def se_of(inst: SinrInstance, sinr) -> np.ndarray:
+    return np.minimum(inst.se_alpha * np.log2(1.0 + np.maximum(sinr, 0.0)), inst.se_max)
+
+
+def interference(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
+    """[n, K] interference over noise at every cell in every slot type (or slot) for shares x [n, K]."""
+    return inst.background[:, None] + np.asarray(inst.coupling.T @ x)
+
+
+def served_mbit(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
+    """[n] fluid-model service of shares x [n, K] (a binary x [n, F] is the exact per-slot value)."""
+    K = x.shape[1]
+    rate = inst.mbit_per_se * se_of(inst, inst.snr[:, None] / (1.0 + interference(inst, x)))
+    return (x * rate).sum(axis=1) / K
+
+
+def pf_value(inst: SinrInstance, x: np.ndarray) -> float:
+    """Phi(x) = sum_c w_c log(min(d_c, served_c)) (served in Mbit; -inf if a weighted cell gets nothing)."""
+    s = np.minimum(served_mbit(inst, x), inst.demand_mbit)
+    on = inst.weight > 0
+    with np.errstate(divide="ignore"):
+        return float((inst.weight[on] * np.log(s[on])).sum())
+
+
+def geo_mean(inst: SinrInstance, phi: float) -> float:
+    """Weighted geometric-mean service exp(Phi / sum w), Mbit."""
+    return float(np.exp(phi / max(inst.weight.sum(), 1e-300)))
+
+
+def start_point(inst: SinrInstance, K: int, eps: float = 0.02) -> np.ndarray:
+    """Round robin's pattern as shares: 1 - eps in the cell's colour phase, eps elsewhere, scaled into the
+    beam budget of every satellite in every type."""
+    n = inst.n
+    colour = (np.arange(n) % K) if inst.colour is None else np.asarray(inst.colour) % K
+    x = np.full((n, K), eps)
+    x[np.arange(n), colour] = 1.0 - eps
+    n_sat = int(inst.sat.max(initial=-1)) + 1
+    for k in range(K):
+        load = np.bincount(inst.sat, weights=x[:, k], minlength=n_sat)
+        scale = np.minimum(1.0, inst.beams_per_sat / np.maximum(load, 1e-300))
+        x[:, k] *= scale[inst.sat]
+    return x
+
+
+def split_coupling(inst: SinrInstance, coupling_floor: float) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """(strong, weak) parts of the coupling: entries at least ``coupling_floor``, and the rest."""
+    G = inst.coupling.tocsr()
+    keep = G.data >= coupling_floor
+    strong = sp.csr_matrix((G.data * keep, G.indices.copy(), G.indptr.copy()), shape=G.shape)  # copies: pruned
+    strong.eliminate_zeros()
+    weak = (G - strong).tocsr()
+    weak.eliminate_zeros()
+    return strong, weak
+
+
+def surrogate(inst: SinrInstance, x0: np.ndarray, strong: sp.csr_matrix, weak: sp.csr_matrix, floor: float = 1e-9,
+              jensen_floor: float = 1e-4):
+    """The MM surrogate at x0 (module docstring) as a cvxpy problem; returns (problem, x variable, offset, scale):
+    the program's objective is scale * (bound - sum offset), offset [n] being the constants of each cell's
+    bound left out of it and scale = 1 / mean weight (conditioning).
+
+    Built with constants each round: as a DPP problem with the four [n, K] parameter arrays, cvxpy's
+    parameter tensor exhausted 24 GB on the reference snapshot (2349 cells), while a build with constants
+    takes about 1.5 s against about 25 s of solver time."""
+    import cvxpy as cp
+
+    n, K = x0.shape
+    I0 = interference(inst, x0)
+    tail = inst.background[:, None] + np.asarray(weak.T @ x0)  # weak interferers, frozen at x0
+    rate0 = se_of(inst, inst.snr[:, None] / (1.0 + I0))
+    a0 = np.maximum(x0 * rate0, floor)
+    # Jensen weights; any weights on the simplex give a lower bound (tight when v ~ a(x0)); the floor keeps
+    # the exponential cones of nearly unused slot types away from zero (conditioning)
+    vj = np.maximum(a0 / a0.sum(axis=1, keepdims=True), jensen_floor)
+    vj /= vj.sum(axis=1, keepdims=True)
+    on = inst.weight > 0
+    scale = 1.0 / max(float(inst.weight[on].mean()) if on.any() else 1.0, 1e-300)  # objective ~ 1 per cell
+    v = vj * inst.weight[:, None]
+    offset = (v * (np.log(inst.mbit_per_se / K) - np.log(vj))).sum(axis=1)
+    # cells without weight (no UEs, no demand) stay dark: their beams would only interfere
+    x = cp.Variable((n, K), bounds=[np.zeros((n, K)), np.repeat(on[:, None], K, axis=1).astype(float)], name="x")
+    n_sat = int(inst.sat.max(initial=-1)) + 1
+    A_sat = sp.csr_matrix((np.ones(n), (inst.sat, np.arange(n))), shape=(n_sat, n))
+    I_var = strong.T.tocsr() @ x  # [victim, K] the program's interference (strong interferers)
+    # log(1 + s + I) - log(1 + I0) - (I - I0) / (1 + I0), I = I_var + tail; in nats, times alpha / ln 2
+    h = cp.log(1.0 + inst.snr[:, None] + tail + I_var) - cp.multiply(1.0 / (1.0 + I0), I_var) \
+        - np.log1p(I0) - (tail - I0) / (1.0 + I0)
+    se_lb = (inst.se_alpha / LN2) * h
+    if np.isfinite(inst.se_max):
+        se_lb = cp.minimum(se_lb, inst.se_max)
+    log_a = cp.log(x[on]) + cp.log(se_lb[on])
+    per_cell = cp.sum(cp.multiply(v[on] * scale, log_a), axis=1)
+    d = inst.demand_mbit[on]
+    fin = np.isfinite(d)
+    if fin.any():  # min(w log d, bound): a cell's PF term stops growing at its demand
+        cap = np.where(fin, inst.weight[on] * np.log(np.where(fin, d, 1.0)) - offset[on], np.inf)
+        per_cell = cp.minimum(per_cell, np.where(fin, cap * scale, 1e12))
+    prob = cp.Problem(cp.Maximize(cp.sum(per_cell)), [A_sat @ x <= inst.beams_per_sat])
+    return prob, x, offset, scale
+
+
+@dataclass
+class ScaResult:
+    x: np.ndarray | None  # [n, K] shares of the last accepted round (None: the first solve failed)
+    phi: float  # Phi at x
+    phi_start: float  # Phi at the start point
+    rounds: int  # surrogate solves
+    history: list  # Phi after every round
+    status: str  # "optimal" or the failing round's status
+    stop: str  # "tolerance", "max_rounds" or "solver"
+    compile_s: float
+    solve_s: float
+    iterations: int
+
+
+def feasible(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
+    """x clipped to [0, 1] and scaled into every satellite's beam budget in every type (a solver's point
+    can overshoot by its tolerance)."""
+    x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+    n_sat = int(inst.sat.max(initial=-1)) + 1
+    for k in range(x.shape[1]):
+        load = np.bincount(inst.sat, weights=x[:, k], minlength=n_sat)
+        x[:, k] *= np.minimum(1.0, inst.beams_per_sat / np.maximum(load, 1e-300))[inst.sat]
+    return x
+
+
+def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_rounds: int = 8, tolerance: float = 1e-3,
+              coupling_floor: float = 0.02, time_limit_s: float = 120.0, x0: np.ndarray | None = None) -> ScaResult:
+    """MM rounds from x0 (default: start_point) until a round raises the geometric-mean service by less
+    than ``tolerance``, or max_rounds. A round's point is accepted only if it raises Phi (evaluated
+    exactly, after ``feasible``); a round ending "optimal_inaccurate" with a point is accepted on that
+    test too (status "optimal; N rounds optimal_inaccurate, verified"); any other status ends the loop
+    with the last accepted point (none accepted: x None, the caller falls back)."""
+    t0 = time.perf_counter()
+    strong, weak = split_coupling(inst, coupling_floor)
+    compile_s = time.perf_counter() - t0
+    start = start_point(inst, K) if x0 is None else np.asarray(x0, dtype=float)
+    x, phi = start, pf_value(inst, start)
+    phi_start = phi
+    hist, solve_s, iters, status, stop, rounds, accepted, inexact = [], 0.0, 0, "optimal", "max_rounds", 0, 0, 0
+    W = max(inst.weight.sum(), 1e-300)
+    for _ in range(max_rounds):
+        t1 = time.perf_counter()
+        prob, xv, _, _ = surrogate(inst, np.maximum(x, 1e-6), strong, weak)
+        compile_s += time.perf_counter() - t1
+        out = solve(prob, solver, time_limit_s, settings=SOLVER_SETTINGS)
+        rounds += 1
+        compile_s += out.compile_s
+        solve_s += out.solve_s
+        iters += out.iterations
+        usable = out.status == "optimal" or (out.status == "optimal_inaccurate" and xv.value is not None)
+        if not usable or xv.value is None:
+            status, stop = out.status, "solver"
+            break
+        xn = feasible(inst, xv.value)
+        pn = pf_value(inst, xn)
+        if out.status != "optimal":
+            if not pn > phi:
+                status, stop = out.status, "solver"
+                break
+            inexact += 1
+        hist.append(pn)
+        gain = (pn - phi) / W  # log of the geometric-mean ratio
+        if pn >= phi:
+            x, phi = xn, pn
+            accepted += 1
+        if gain < np.log1p(tolerance):
+            stop = "tolerance"
+            break
+    if inexact and status == "optimal":
+        status = f"optimal; {inexact} rounds optimal_inaccurate, verified"
+    if accepted == 0 and stop == "solver":
+        return ScaResult(None, phi, phi_start, rounds, hist, status, stop, compile_s, solve_s, iters)
+    return ScaResult(x, phi, phi_start, rounds, hist, status, stop, compile_s, solve_s, iters)
+
+
+def round_types(inst: SinrInstance, x: np.ndarray, slots_per_type: int) -> np.ndarray:
+    """Binary pattern [F, n], F = K * slots_per_type, slot f of type f % K (module docstring)."""
+    n, K = x.shape
+    S = slots_per_type
+    B = inst.beams_per_sat
+    n_sat = int(inst.sat.max(initial=-1)) + 1
+    cnt = np.floor(np.clip(x, 0, 1) * S + 0.5).astype(np.int64)
+    # every cell with a positive share gets at least one slot, in the type where it has most share
+    none = (cnt.sum(axis=1) == 0) & (x.sum(axis=1) > 1e-6) & (inst.weight > 0)
+    cnt[np.flatnonzero(none), np.argmax(x[none], axis=1)] = 1
+    for k in range(K):  # beam budget: a satellite's type-k slots hold at most B * S beam-slots
+        load = np.bincount(inst.sat, weights=cnt[:, k], minlength=n_sat)
+        for s in np.flatnonzero(load > B * S):
+            idx = np.flatnonzero((inst.sat == s) & (cnt[:, k] > 0))
+            excess = int(load[s] - B * S)
+            # take from the links whose rounding gained most (count - share * S largest)
+            for l in idx[np.argsort(-(cnt[idx, k] - x[idx, k] * S), kind="stable")]:
+                if excess <= 0:
+                    break
+                t = min(excess, int(cnt[l, k]))
+                cnt[l, k] -= t
+                excess -= t
+    G = inst.coupling.tocsr()
+    alpha = np.zeros((K * S, n), dtype=bool)
+    for k in range(K):
+        lit = np.zeros((S, n), dtype=bool)
+        used = np.zeros((S, n_sat), dtype=np.int64)
+        recv = np.zeros((S, n))  # interference each cell would receive in each slot from placed links
+        for l in np.argsort(-cnt[:, k] - x[:, k] * 1e-3, kind="stable"):
+            need = int(cnt[l, k])
+            if need <= 0:
+                break
+            ok = used[:, inst.sat[l]] < B
+            if not ok.any():
+                continue
+            a, b = G.indptr[l], G.indptr[l + 1]
+            caused = lit[:, G.indices[a:b]].astype(float) @ G.data[a:b]  # [S] to the links already lit
+            cost = recv[:, l] + caused
+            cost[~ok] = np.inf
+            pick = np.argsort(cost, kind="stable")[:min(need, int(ok.sum()))]
+            lit[pick, l] = True
+            used[pick, inst.sat[l]] += 1
+            recv[np.ix_(pick, G.indices[a:b])] += G.data[a:b]  # what l's beam puts on the cells it reaches
+        alpha[k::K] = lit
+    return alpha
+
+
+def sinr_instance(snap, cfg) -> tuple[SinrInstance, np.ndarray]:
+    """The instance of a snapshot and the serving link of each of its cells: the heuristics' association,
+    real received SNRs between every pair of serving links (Snapshot.rx_rows), round robin's background
+    beams as the constant interference, UEs per cell as PF weights, the runner's demand."""
+    from lmcsn_opt import scheme as schememod
+    from lmcsn_opt.baselines.hopping import aim_colours, serving_links
+    from lmcsn_opt.evaluate import lit_rx_rows
+    from lmcsn_opt.traffic import ue_counts
+
+    sc = snap.scene
+    serve = serving_links(snap, cfg)
+    cells = np.flatnonzero(serve >= 0)
+    links = serve[cells]
+    rows = lit_rx_rows(snap, links).astype(float)  # [link, target cell]
+    G = rows[:, cells]
+    np.fill_diagonal(G, 0.0)
+    rr, _ = schememod.make("round_robin", cfg).decide(snap, None)
+    margin = rr.alpha[:, snap.n_target_links:]
+    bg = np.zeros(cells.size)
+    ever = np.flatnonzero(margin.any(axis=0)) + snap.n_target_links
+    if ever.size:
+        share = rr.alpha[:, ever].mean(axis=0)
+        bg = (share[:, None] * lit_rx_rows(snap, ever).astype(float)[:, cells]).sum(axis=0)
+    demand = np.full(cells.size, np.inf) if snap.demand_bits is None else snap.demand_bits[cells] / MBIT
+    up = cfg.user_plane
+    alpha_se, se_max = (1.0, np.inf) if up.rate_model == "shannon" else (up.shannon_alpha,
+                                                                           up.max_spectral_efficiency_bps_per_hz)
+    inst = SinrInstance(sat=snap.link_row[links].astype(np.int64), snr=snap.link_snr_lin[links].astype(float),
+                        coupling=sp.csr_matrix(G), background=bg,
+                        weight=np.where(demand > 1e-9, ue_counts(sc)[cells], 0).astype(float),  # no demand: dark
+                        demand_mbit=np.where(np.isfinite(demand), demand, np.inf),
+                        mbit_per_se=sc.bandwidth_hz * cfg.time.snapshot_s / MBIT,
+                        beams_per_sat=cfg.service_beams.beams_per_satellite, se_alpha=alpha_se, se_max=se_max,
+                        colour=aim_colours(snap)[cells])
+    return inst, links
+
+
+@dataclass(frozen=True)
+class ScaOptions:
+    solver: str = _opt("clarabel", "Solver of the exponential-cone surrogate: clarabel or scs.",
+                       choices=("clarabel", "scs"))
+    slot_types: int = _opt(3, "Slot types K of the frame (3: round robin's colour phases).", lo=1, hi=12)
+    max_rounds: int = _opt(8, "Most surrogate solves (MM rounds).", lo=1, hi=100)
+    tolerance: float = _opt(1e-3, "Stop when a round raises the weighted geometric-mean service by less than"
+                            " this (relative).", lo=0.0, hi=1.0)
+    coupling_floor: float = _opt(0.02, "Interferers weaker than this (x noise) at a cell enter as a constant at the"
+                                 " current point instead of as program rows.", lo=0.0)
+    time_limit_s: float = _opt(120.0, "Solver time limit per round.", "s", lo=0.0, lo_open=True)
+    fallback: str = _opt("round_robin", "Baseline used when the first round fails or the solver is not installed.",
+                         choices=("round_robin", "greedy"))
+
+
+@register("illumination_sca_pf", ScaOptions)
+class IlluminationScaPF:
+    """Interference-aware proportional-fair beam illumination: shares per slot type with the SINR from the
+    real gains, solved by successive convex approximation (MM) from round robin's pattern, then rounded
+    to a frame with interference-aware slot placement (formulations/sca.py)."""
+
+    def __init__(self, cfg, options: ScaOptions):
+        self.cfg, self.options = cfg, options
+
+    def decide(self, snap, state):
+        from lmcsn_opt.baselines.hopping import add_background
+
+        from .illumination import _with_fallback, frame_slots
+
+        o = self.options
+        if o.solver not in installed_solvers():
+            return _with_fallback(self, snap, state, SolveInfo(solver=o.solver, status="not_installed"))
+        t0 = time.perf_counter()
+        inst, links = sinr_instance(snap, self.cfg)
+        build_s = time.perf_counter() - t0
+        res = solve_sca(inst, K=o.slot_types, solver=o.solver, max_rounds=o.max_rounds, tolerance=o.tolerance,
+                        coupling_floor=o.coupling_floor, time_limit_s=o.time_limit_s)
+        info = SolveInfo(solver=o.solver, status=res.status, compile_s=res.compile_s + build_s, solve_s=res.solve_s,
+                         iterations=res.iterations, rounds=res.rounds, stop=res.stop)
+        if res.x is None:
+            return _with_fallback(self, snap, state, info)
+        K = o.slot_types
+        S = -(-frame_slots(snap, self.cfg, links) // K)
+        a_t = round_types(inst, res.x, S)
+        alpha = np.zeros((K * S, snap.n_links), dtype=bool)
+        alpha[:, links] = a_t
+        status = res.status if res.stop != "solver" else f"optimal; round {res.rounds} {res.status}, earlier round kept"
+        info = dataclasses.replace(info, status=status, objective=geo_mean(inst, pf_value(inst, a_t.T)),
+                                   bound=geo_mean(inst, res.phi))
+        alpha = add_background(snap, alpha, offset=snap.index)
+        relaxed = np.zeros(snap.n_links)
+        relaxed[links] = res.x.mean(axis=1)
+        return Decision(scheme="illumination_sca_pf", alpha=alpha, relaxed=relaxed, info=info), state

@@ -1,0 +1,147 @@
+"""Interference-aware PF illumination (formulations/sca.py): hand-computed optima, the MM lower bound and
+monotone rounds, closed-form PF shares, failure paths."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lmcsn_opt.formulations import common
+from lmcsn_opt.formulations import illumination as il
+from lmcsn_opt.formulations import sca
+from lmcsn_opt.scheme import SolveInfo
+
+pytestmark = pytest.mark.skipif("clarabel" not in common.installed_solvers(), reason="Clarabel not installed")
+
+
+def pair(snr=15.0, coupling=15.0, **kw):
+    """Two cells on two satellites (one beam each) whose beams put ``coupling`` x noise on each other."""
+    G = sp.csr_matrix(np.array([[0.0, coupling], [coupling, 0.0]]))
+    args = dict(sat=np.array([0, 1]), snr=np.array([snr, snr]), coupling=G, background=np.zeros(2),
+                weight=np.ones(2), demand_mbit=np.full(2, np.inf), mbit_per_se=1.0, beams_per_sat=1,
+                colour=np.array([0, 1]))
+    args.update(kw)
+    return sca.SinrInstance(**args)
+
+
+def test_interference_blind_pf_lights_both_and_loses_to_the_aware_alternation():
+    # snr 15 and coupling 15: co-lit, each cell has SINR 15/16 and log2(31/16) = 0.954 bit/s/Hz; alternating
+    # (each lit in half the slots, alone) each gets log2(16) / 2 = 2. Hand optimum: Phi* = 2 log 2.
+    inst = pair()
+    # the interference-blind program: PF over time shares with rates from the SNR (LinkData, no cliques)
+    data = common.LinkData(link=np.arange(2), cell=np.arange(2), sat=np.arange(2),
+                           rate_bits=np.full(2, np.log2(16.0) * 1e6), demand_bits=np.full(2, np.inf), cliques=(),
+                           beams_per_sat=1, n_cells=2)
+    b = il.build_relaxation(data, "proportional_fair")
+    il.set_values(b, data)
+    assert common.solve(b.problem, "clarabel", 30.0).status == "optimal"
+    assert np.allclose(b.x.value, 1.0, atol=1e-4)  # blind: both beams lit all the time
+    blind = sca.pf_value(inst, np.ones((2, 2)))
+    assert blind == pytest.approx(2 * np.log(np.log2(31 / 16)), rel=1e-9)
+    res = sca.solve_sca(inst, K=2, max_rounds=20, tolerance=1e-6)
+    assert res.status == "optimal" and res.x is not None
+    assert np.allclose(res.x, [[1.0, 0.0], [0.0, 1.0]], atol=1e-3)
+    assert res.phi == pytest.approx(2 * np.log(2.0), abs=1e-3)
+    alpha = sca.round_types(inst, res.x, slots_per_type=3)  # 6-slot frame, the two cells alternate
+    assert np.array_equal(alpha, np.array([[True, False], [False, True]] * 3))
+    assert sca.pf_value(inst, alpha.T.astype(float)) == pytest.approx(2 * np.log(2.0), rel=1e-12)
+    assert res.phi > blind + 1.0
+
+
+def test_weak_coupling_keeps_both_lit():
+    # coupling 0.1: co-lit SINR 15/1.1, log2(1 + 13.6) = 3.87 > 2 (alternating): the optimum lights both
+    res = sca.solve_sca(pair(coupling=0.1), K=2, max_rounds=30, tolerance=1e-7)
+    assert res.x.min() > 0.99
+    assert res.phi == pytest.approx(2 * np.log(np.log2(1 + 15 / 1.1)), abs=1e-3)
+
+
+def random_instance(seed, n=8, n_sat=2, B=2, K=3, demand=False):
+    rng = np.random.default_rng(seed)
+    G = rng.uniform(0, 3, (n, n)) * (rng.uniform(size=(n, n)) < 0.6)
+    np.fill_diagonal(G, 0.0)
+    d = rng.uniform(0.5, 3.0, n) if demand else np.full(n, np.inf)
+    return sca.SinrInstance(sat=np.arange(n) % n_sat, snr=rng.uniform(3, 30, n), coupling=sp.csr_matrix(G),
+                            background=rng.uniform(0, 1, n), weight=rng.integers(1, 5, n).astype(float),
+                            demand_mbit=d, mbit_per_se=1.0, beams_per_sat=B, se_alpha=0.6, se_max=4.4,
+                            colour=np.arange(n) % K)
+
+
+@pytest.mark.parametrize("demand", [False, True])
+def test_mm_rounds_never_decrease_phi_and_stop_by_the_rule(demand):
+    inst = random_instance(3, demand=demand)
+    res = sca.solve_sca(inst, K=3, max_rounds=40, tolerance=1e-4, coupling_floor=0.0)
+    assert res.status == "optimal" and res.stop == "tolerance" and res.rounds < 40
+    h = np.array([res.phi_start] + res.history)
+    assert np.all(np.diff(h) >= -1e-6 * np.abs(h[1:]))  # MM: monotone up to solver tolerance
+    last_gain = (h[-1] - h[-2]) / inst.weight.sum()
+    assert last_gain < np.log1p(1e-4)
+    # at the stopping point one more round gains no more than the tolerance
+    more = sca.solve_sca(inst, K=3, max_rounds=1, coupling_floor=0.0, x0=res.x)
+    assert (more.phi - res.phi) / inst.weight.sum() < 5 * np.log1p(1e-4)
+    n_sat = int(inst.sat.max()) + 1
+    for k in range(3):
+        assert np.bincount(inst.sat, weights=res.x[:, k], minlength=n_sat).max() <= inst.beams_per_sat + 1e-6
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), u=st.floats(0.0, 1.0))
+def test_surrogate_is_a_lower_bound_tight_at_the_point(seed, u):
+    inst = random_instance(seed % 7, demand=bool(seed % 2))
+    rng = np.random.default_rng(seed)
+    x0 = rng.uniform(0.05, 1.0, (inst.n, 3))
+    strong, weak = sca.split_coupling(inst, 0.0)
+    prob, xv, offset, scale = sca.surrogate(inst, x0, strong, weak, jensen_floor=0.0)
+    on = inst.weight > 0
+
+    def bound(x):  # sum_c min(w log d, bound_c): the offsets come back out of the caps as well
+        xv.value = x
+        return float(prob.objective.value) / scale + float(offset[on].sum())
+
+    assert bound(x0) == pytest.approx(sca.pf_value(inst, x0), rel=1e-9, abs=1e-9)
+    x = np.clip(x0 + u * rng.uniform(-1, 1, x0.shape), 1e-3, 1.0)
+    assert bound(x) <= sca.pf_value(inst, x) + 1e-9
+
+
+def test_pf_shares_match_the_closed_form():
+    # one satellite, one beam, no coupling, K = 1: max sum w log(x r) s.t. sum x <= 1 gives x = w / sum w
+    w = np.array([1.0, 2.0, 3.0, 4.0])
+    snr = np.array([3.0, 7.0, 15.0, 31.0])
+    inst = sca.SinrInstance(sat=np.zeros(4, dtype=int), snr=snr, coupling=sp.csr_matrix((4, 4)),
+                            background=np.zeros(4), weight=w, demand_mbit=np.full(4, np.inf), mbit_per_se=1.0,
+                            beams_per_sat=1, colour=np.zeros(4, dtype=int))
+    res = sca.solve_sca(inst, K=1, max_rounds=5, x0=np.full((4, 1), 0.25))
+    assert np.allclose(res.x[:, 0], w / w.sum(), atol=1e-4)
+    assert res.phi == pytest.approx(float((w * np.log(w / w.sum() * np.log2(1 + snr))).sum()), abs=1e-4)
+    # demand caps: cell 3 needs only 0.5 Mbit (its closed-form share would give 0.4 x 5 = 2): it gets exactly
+    # its demand (x = 0.1) and the others share the rest in proportion to w (water filling)
+    capped = dataclasses.replace(inst, demand_mbit=np.array([np.inf, np.inf, np.inf, 0.5]))
+    res = sca.solve_sca(capped, K=1, max_rounds=5, x0=np.full((4, 1), 0.25))
+    assert res.x[3, 0] == pytest.approx(0.1, abs=1e-3)
+    assert np.allclose(res.x[:3, 0], 0.9 * w[:3] / w[:3].sum(), atol=1e-3)
+
+
+def test_a_failed_later_round_keeps_the_last_accepted_point(monkeypatch):
+    inst = random_instance(5)
+    real = sca.solve
+    calls = {"n": 0}
+
+    def flaky(p, s, t, **kw):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            return common.SolveOutcome("optimal_inaccurate", None, np.nan, 0.0, 0.0, 0.0, 0)
+        return real(p, s, t, **kw)
+
+    monkeypatch.setattr(sca, "solve", flaky)
+    res = sca.solve_sca(inst, K=3, max_rounds=10, tolerance=0.0)
+    assert res.status == "optimal_inaccurate" and res.stop == "solver" and res.rounds == 2
+    assert res.x is not None and res.phi == res.history[0] >= res.phi_start
+
+
+def test_a_failed_first_round_returns_no_point(monkeypatch):
+    monkeypatch.setattr(sca, "solve", lambda p, s, t, **kw: common.SolveOutcome("solver_error: x", None, np.nan,
+                                                                               0.0, 0.0, 0.0, 0))
+    res = sca.solve_sca(random_instance(1), K=3)
+    assert res.x is None and res.status == "solver_error: x" and res.rounds == 1
