@@ -401,6 +401,10 @@ def test_sweep_makes_one_scenario_per_grid_point():
     c = s.scenario("ue100__beams_per_satellite=30__seed=2")
     assert c.service_beams.beams_per_satellite == 30 and c.study.seed == 2 and c.traffic.ue_per_cell == 100
     assert dict(c.grid) == {"service_beams.beams_per_satellite": 30, "seed": 2}
+    # a swept base selects all its points (--scenario ue100), and names its first point alone
+    assert s.select("ue100") == list(s.scenarios) and s.scenario("ue100") is s.scenarios[s.select("ue100")[0]]
+    with pytest.raises(ConfigError, match="one of ue100, ue100__"):
+        s.select("ue300")
 
 
 @pytest.mark.parametrize("text, key", [

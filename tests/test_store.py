@@ -176,6 +176,17 @@ def test_sweep_run_has_grid_columns_and_seed_confidence_intervals(tmp_path):
     # t-interval by hand: mean +- t(0.975, 1) * sd / sqrt(2)
     half = 12.706204736 * means.std(ddof=1) / np.sqrt(2)
     assert hi - lo == pytest.approx(2 * half, rel=5e-3, abs=1e-6)  # kpis.csv keeps 6 significant digits
+    # the results page of the run: one column per scheme, the ATC p50 mean over the seeds with its interval
+    page = tmp_path / "docs" / "RESULTS.md"
+    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "report", str(tmp_path / "run"), "--results", str(page),
+                        "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr
+    text = page.read_text()
+    atc = [float(x["p50"]) for x in rows if x["kpi"] == "area_traffic_capacity" and x["scheme"] == "round_robin"]
+    assert "## ue100 (2 seeds)" in text and f"lmcsn report {tmp_path / 'run'} --results {page}" in text
+    line = next(x for x in text.splitlines() if x.startswith("| Area traffic capacity"))
+    assert line.split("|")[2].strip() == "p50" and line.split("|")[4].strip().startswith(
+        f"{np.mean(atc):.4g} [")
     # each seed is its own physical layer: with 4 workers both groups run at once (spawned children)
     r4 = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--snapshots", "2", "--out",
                          str(tmp_path / "run4"), "--quiet", "--workers", "4"], capture_output=True, text=True, cwd=ROOT,
