@@ -106,12 +106,18 @@ def served_mbit(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
     return (x * rate).sum(axis=1) / K
 
 
-def pf_value(inst: SinrInstance, x: np.ndarray) -> float:
-    """Phi(x) = sum_c w_c log(min(d_c, served_c)) (served in Mbit; -inf if a weighted cell gets nothing)."""
-    s = np.minimum(served_mbit(inst, x), inst.demand_mbit)
+def pf_value(inst: SinrInstance, x: np.ndarray, tie_break: float = 0.0) -> float:
+    """Phi(x) = sum_c w_c log(min(d_c, served_c)) (served in Mbit; -inf if a weighted cell gets nothing);
+    with ``tie_break`` delta, Phi_delta = Phi + delta sum_c w_c log served_c over the cells with a finite demand."""
+    served = served_mbit(inst, x)
+    s = np.minimum(served, inst.demand_mbit)
     on = inst.weight > 0
     with np.errstate(divide="ignore"):
-        return float((inst.weight[on] * np.log(s[on])).sum())
+        phi = float((inst.weight[on] * np.log(s[on])).sum())
+        if tie_break > 0:
+            fin = on & np.isfinite(inst.demand_mbit)
+            phi += tie_break * float((inst.weight[fin] * np.log(served[fin])).sum())
+    return phi
 
 
 def geo_mean(inst: SinrInstance, phi: float) -> float:
@@ -126,12 +132,7 @@ def start_point(inst: SinrInstance, K: int, eps: float = 0.02) -> np.ndarray:
     colour = (np.arange(n) % K) if inst.colour is None else np.asarray(inst.colour) % K
     x = np.full((n, K), eps)
     x[np.arange(n), colour] = 1.0 - eps
-    n_sat = int(inst.sat.max(initial=-1)) + 1
-    for k in range(K):
-        load = np.bincount(inst.sat, weights=x[:, k], minlength=n_sat)
-        scale = np.minimum(1.0, inst.beams_per_sat / np.maximum(load, 1e-300))
-        x[:, k] *= scale[inst.sat]
-    return x
+    return feasible(inst, x)
 
 
 def split_coupling(inst: SinrInstance, coupling_floor: float) -> tuple[sp.csr_matrix, sp.csr_matrix]:
@@ -146,10 +147,12 @@ def split_coupling(inst: SinrInstance, coupling_floor: float) -> tuple[sp.csr_ma
 
 
 def surrogate(inst: SinrInstance, x0: np.ndarray, strong: sp.csr_matrix, weak: sp.csr_matrix, floor: float = 1e-9,
-              jensen_floor: float = 1e-4):
+              jensen_floor: float = 1e-4, tie_break: float = 0.0):
     """The MM surrogate at x0 (module docstring) as a cvxpy problem; returns (problem, x variable, offset, scale):
     the program's objective is scale * (bound - sum offset), offset [n] being the constants of each cell's
-    bound left out of it and scale = 1 / mean weight (conditioning).
+    bound left out of it and scale = 1 / mean weight (conditioning). With ``tie_break`` = delta > 0 and
+    demand caps, the objective is that of Phi_delta = sum_c w_c [min(log d_c, log s_c) + delta log s_c]
+    (module docstring of ScaOptions.tie_break).
 
     Built with constants each round: as a DPP problem with the four [n, K] parameter arrays, cvxpy's
     parameter tensor exhausted 24 GB on the reference snapshot (2349 cells), while a build with constants
@@ -186,7 +189,8 @@ def surrogate(inst: SinrInstance, x0: np.ndarray, strong: sp.csr_matrix, weak: s
     fin = np.isfinite(d)
     if fin.any():  # min(w log d, bound): a cell's PF term stops growing at its demand
         cap = np.where(fin, inst.weight[on] * np.log(np.where(fin, d, 1.0)) - offset[on], np.inf)
-        per_cell = cp.minimum(per_cell, np.where(fin, cap * scale, 1e12))
+        capped = cp.minimum(per_cell, np.where(fin, cap * scale, 1e12))
+        per_cell = capped + tie_break * cp.multiply(fin.astype(float), per_cell) if tie_break > 0 else capped
     prob = cp.Problem(cp.Maximize(cp.sum(per_cell)), [A_sat @ x <= inst.beams_per_sat])
     return prob, x, offset, scale
 
@@ -217,7 +221,8 @@ def feasible(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
 
 
 def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_rounds: int = 8, tolerance: float = 1e-3,
-              coupling_floor: float = 0.02, time_limit_s: float = 120.0, x0: np.ndarray | None = None) -> ScaResult:
+              coupling_floor: float = 0.02, time_limit_s: float = 120.0, x0: np.ndarray | None = None,
+              tie_break: float = 0.0) -> ScaResult:
     """MM rounds from x0 (default: start_point) until a round raises the geometric-mean service by less
     than ``tolerance``, or max_rounds. A round's point is accepted only if it raises Phi (evaluated
     exactly, after ``feasible``); a round ending "optimal_inaccurate" with a point is accepted on that
@@ -227,13 +232,13 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
     strong, weak = split_coupling(inst, coupling_floor)
     compile_s = time.perf_counter() - t0
     start = start_point(inst, K) if x0 is None else np.asarray(x0, dtype=float)
-    x, phi = start, pf_value(inst, start)
+    x, phi = start, pf_value(inst, start, tie_break)
     phi_start = phi
     hist, solve_s, iters, status, stop, rounds, accepted, inexact = [], 0.0, 0, "optimal", "max_rounds", 0, 0, 0
     W = max(inst.weight.sum(), 1e-300)
     for _ in range(max_rounds):
         t1 = time.perf_counter()
-        prob, xv, _, _ = surrogate(inst, np.maximum(x, 1e-6), strong, weak)
+        prob, xv, _, _ = surrogate(inst, np.maximum(x, 1e-6), strong, weak, tie_break=tie_break)
         compile_s += time.perf_counter() - t1
         out = solve(prob, solver, time_limit_s, settings=SOLVER_SETTINGS)
         rounds += 1
@@ -245,7 +250,7 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
             status, stop = out.status, "solver"
             break
         xn = feasible(inst, xv.value)
-        pn = pf_value(inst, xn)
+        pn = pf_value(inst, xn, tie_break)
         if out.status != "optimal":
             if not pn > phi:
                 status, stop = out.status, "solver"
@@ -363,6 +368,10 @@ class ScaOptions:
     time_limit_s: float = _opt(120.0, "Solver time limit per round.", "s", lo=0.0, lo_open=True)
     fallback: str = _opt("round_robin", "Baseline used when the first round fails or the solver is not installed.",
                          choices=("round_robin", "greedy"))
+    tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
+                            " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
+                            " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
+                            " 0: the plain PF objective; no effect under full buffer.", lo=0.0, hi=1.0)
 
 
 @register("illumination_sca_pf", ScaOptions)
@@ -386,7 +395,7 @@ class IlluminationScaPF:
         inst, links = sinr_instance(snap, self.cfg)
         build_s = time.perf_counter() - t0
         res = solve_sca(inst, K=o.slot_types, solver=o.solver, max_rounds=o.max_rounds, tolerance=o.tolerance,
-                        coupling_floor=o.coupling_floor, time_limit_s=o.time_limit_s)
+                        coupling_floor=o.coupling_floor, time_limit_s=o.time_limit_s, tie_break=o.tie_break)
         info = SolveInfo(solver=o.solver, status=res.status, compile_s=res.compile_s + build_s, solve_s=res.solve_s,
                          iterations=res.iterations, rounds=res.rounds, stop=res.stop)
         if res.x is None:
@@ -398,7 +407,7 @@ class IlluminationScaPF:
         alpha[:, links] = a_t
         status = res.status if res.stop != "solver" else f"optimal; round {res.rounds} {res.status}, earlier round kept"
         info = dataclasses.replace(info, status=status, objective=geo_mean(inst, pf_value(inst, a_t.T)),
-                                   bound=geo_mean(inst, res.phi))
+                                   bound=geo_mean(inst, pf_value(inst, res.x)))
         alpha = add_background(snap, alpha, offset=snap.index)
         relaxed = np.zeros(snap.n_links)
         relaxed[links] = res.x.mean(axis=1)

@@ -69,17 +69,17 @@ def random_instance(seed, n=8, n_sat=2, B=2, K=3, demand=False):
                             colour=np.arange(n) % K)
 
 
-@pytest.mark.parametrize("demand", [False, True])
-def test_mm_rounds_never_decrease_phi_and_stop_by_the_rule(demand):
+@pytest.mark.parametrize("demand, delta", [(False, 0.0), (True, 0.0), (True, 0.01)])
+def test_mm_rounds_never_decrease_phi_and_stop_by_the_rule(demand, delta):
     inst = random_instance(3, demand=demand)
-    res = sca.solve_sca(inst, K=3, max_rounds=40, tolerance=1e-4, coupling_floor=0.0)
+    res = sca.solve_sca(inst, K=3, max_rounds=40, tolerance=1e-4, coupling_floor=0.0, tie_break=delta)
     assert res.status == "optimal" and res.stop == "tolerance" and res.rounds < 40
     h = np.array([res.phi_start] + res.history)
     assert np.all(np.diff(h) >= -1e-6 * np.abs(h[1:]))  # MM: monotone up to solver tolerance
     last_gain = (h[-1] - h[-2]) / inst.weight.sum()
     assert last_gain < np.log1p(1e-4)
     # at the stopping point one more round gains no more than the tolerance
-    more = sca.solve_sca(inst, K=3, max_rounds=1, coupling_floor=0.0, x0=res.x)
+    more = sca.solve_sca(inst, K=3, max_rounds=1, coupling_floor=0.0, x0=res.x, tie_break=delta)
     assert (more.phi - res.phi) / inst.weight.sum() < 5 * np.log1p(1e-4)
     n_sat = int(inst.sat.max()) + 1
     for k in range(3):
@@ -87,22 +87,23 @@ def test_mm_rounds_never_decrease_phi_and_stop_by_the_rule(demand):
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 10_000), u=st.floats(0.0, 1.0))
-def test_surrogate_is_a_lower_bound_tight_at_the_point(seed, u):
+@given(seed=st.integers(0, 10_000), u=st.floats(0.0, 1.0), delta=st.sampled_from([0.0, 0.01]))
+def test_surrogate_is_a_lower_bound_tight_at_the_point(seed, u, delta):
     inst = random_instance(seed % 7, demand=bool(seed % 2))
     rng = np.random.default_rng(seed)
     x0 = rng.uniform(0.05, 1.0, (inst.n, 3))
     strong, weak = sca.split_coupling(inst, 0.0)
-    prob, xv, offset, scale = sca.surrogate(inst, x0, strong, weak, jensen_floor=0.0)
+    prob, xv, offset, scale = sca.surrogate(inst, x0, strong, weak, jensen_floor=0.0, tie_break=delta)
     on = inst.weight > 0
+    fin = on & np.isfinite(inst.demand_mbit)
 
-    def bound(x):  # sum_c min(w log d, bound_c): the offsets come back out of the caps as well
+    def bound(x):  # sum_c min(w log d, bound_c) (+ delta bound_c): the offsets come back out of the caps
         xv.value = x
-        return float(prob.objective.value) / scale + float(offset[on].sum())
+        return float(prob.objective.value) / scale + float(offset[on].sum()) + delta * float(offset[fin].sum())
 
-    assert bound(x0) == pytest.approx(sca.pf_value(inst, x0), rel=1e-9, abs=1e-9)
+    assert bound(x0) == pytest.approx(sca.pf_value(inst, x0, delta), rel=1e-9, abs=1e-9)
     x = np.clip(x0 + u * rng.uniform(-1, 1, x0.shape), 1e-3, 1.0)
-    assert bound(x) <= sca.pf_value(inst, x) + 1e-9
+    assert bound(x) <= sca.pf_value(inst, x, delta) + 1e-9
 
 
 def test_pf_shares_match_the_closed_form():

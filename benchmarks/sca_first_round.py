@@ -1,0 +1,46 @@
+"""One first round of illumination_sca_pf's surrogate on snapshot 0 of a study scenario (with the runner's
+demand of that snapshot), with and without the tie-break term: the solver's status, iterations and time,
+and the objective before and after (docs/MODEL.md, "tie_break").
+
+    python benchmarks/sca_first_round.py ue300__seed=20241212 0 0.01
+    python benchmarks/sca_first_round.py hotspot_load__seed=2 0 0.01
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from lmcsn_opt import config, orbits, snapshot, traffic
+from lmcsn_opt.formulations import common, sca
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(scenario: str, deltas: list[float]) -> None:
+    warnings.filterwarnings("ignore")
+    cfg = config.load_study(ROOT / "studies" / "opt_vs_heuristics.toml").scenario(scenario)
+    scene = snapshot.build_scene(cfg)
+    ues = traffic.drop_ues(scene)
+    req, _ = traffic.required_bits(cfg, ues, traffic.initial_state(ues, cfg, 0.0), 0, 0.0)
+    snap = snapshot.build_snapshot(scene, orbits.ephemeris_from_config(cfg, 1), 0).with_demand(
+        np.bincount(ues.cell, weights=req, minlength=scene.n_cells))
+    inst, _ = sca.sinr_instance(snap, cfg)
+    x0 = sca.start_point(inst, 3)
+    strong, weak = sca.split_coupling(inst, 0.02)
+    for d in deltas:
+        prob, xv, _, _ = sca.surrogate(inst, x0, strong, weak, tie_break=d)
+        t0 = time.perf_counter()
+        out = common.solve(prob, "clarabel", 120.0, settings=sca.SOLVER_SETTINGS)
+        wall = time.perf_counter() - t0
+        phi = sca.pf_value(inst, sca.feasible(inst, xv.value)) if xv.value is not None else float("nan")
+        print(f"{scenario} tie_break={d}: {out.status}, {out.iterations} iterations, {wall:.0f} s;"
+              f" Phi {sca.pf_value(inst, x0):.6g} -> {phi:.6g}", flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], [float(a) for a in sys.argv[2:]] or [0.0, 0.01])
