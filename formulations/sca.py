@@ -412,4 +412,4 @@ class IlluminationScaPF:
         alpha = add_background(snap, alpha, offset=snap.index)
         relaxed = np.zeros(snap.n_links)
         relaxed[links] = res.x.mean(axis=1)
-        return Decision(scheme="illumination_sca_pf", alpha=alpha, relaxed=relaxed, info=info), state
+        return Decision(scheme=self.name, alpha=alpha, relaxed=relaxed, info=info), state

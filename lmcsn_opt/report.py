@@ -36,10 +36,24 @@ def _fmt(x, digits=4) -> str:
     return f"{x:.{digits}g}"
 
 
+def t_interval(values, level: float = 0.95) -> tuple[float, float, float]:
+    """(mean, low, high): Student-t confidence interval of the mean of the finite values (fewer than 2:
+    the interval is nan; none: all nan)."""
+    from scipy.stats import t as student_t
+
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return np.nan, np.nan, np.nan
+    if v.size < 2:
+        return float(v.mean()), np.nan, np.nan
+    half = student_t.ppf(0.5 + level / 2, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size)
+    return float(v.mean()), float(v.mean() - half), float(v.mean() + half)
+
+
 def seed_ci(rows: list[dict], level: float = 0.95) -> list[tuple[float, float]]:
     """Student-t confidence interval of the mean across seeds, per row: rows that differ only in the
     seed (same base scenario, other grid values, scheme and KPI) form a group; fewer than 2 seeds: nan."""
-    from scipy.stats import t as student_t
 
     def key(r):
         g = r.get("grid") or {}
@@ -52,13 +66,10 @@ def seed_ci(rows: list[dict], level: float = 0.95) -> list[tuple[float, float]]:
             groups.setdefault(key(r), []).append(i)
     out = [(np.nan, np.nan)] * len(rows)
     for idx in groups.values():
-        m = np.array([rows[i]["mean"] for i in idx], dtype=float)
-        m = m[np.isfinite(m)]
-        if m.size < 2:
-            continue
-        half = student_t.ppf(0.5 + level / 2, m.size - 1) * m.std(ddof=1) / np.sqrt(m.size)
-        for i in idx:
-            out[i] = (float(m.mean() - half), float(m.mean() + half))
+        _, lo, hi = t_interval([rows[i]["mean"] for i in idx], level)
+        if np.isfinite(lo):
+            for i in idx:
+                out[i] = (lo, hi)
     return out
 
 

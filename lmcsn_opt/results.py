@@ -5,7 +5,8 @@ confidence intervals across seeds, the solver table, and the area-traffic-capaci
 
 Statistic per KPI: the one the KPI's requirement is stated on (ITU-R M.2410 / M.2412: area traffic
 capacity and experienced rate at the median and the 5th percentile), ``STAT`` below; each cell of a table
-is the mean of that statistic over the seeds with its Student-t 95 % interval (report.seed_ci's method).
+is the mean of that statistic over the seeds with its Student-t 95 % interval (report.t_interval, as
+kpis.csv's ci_low/ci_high).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import kpi
-from .report import KPI_LABELS, _fmt, _plt, _save
+from .report import KPI_LABELS, _fmt, _plt, _save, t_interval
 from .store import atomic_write_text
 
 # (statistic, label) per KPI; any other KPI: its p50
@@ -25,18 +26,6 @@ STAT = {"area_traffic_capacity": "p50", "user_experienced_data_rate": "p5", "unm
 FIGURE = "atc_vs_p5_user_rate.png"
 
 
-def _ci(values: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
-    from scipy.stats import t as student_t
-
-    v = values[np.isfinite(values)]
-    if v.size == 0:
-        return np.nan, np.nan, np.nan
-    if v.size < 2:
-        return float(v.mean()), np.nan, np.nan
-    half = student_t.ppf(0.5 + level / 2, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size)
-    return float(v.mean()), float(v.mean() - half), float(v.mean() + half)
-
-
 def across_seeds(rows: list[dict]) -> dict:
     """{(base, scheme, kpi): (mean, ci_low, ci_high, n_seeds, unit, stat)} of STAT's statistic."""
     groups: dict = {}
@@ -44,7 +33,7 @@ def across_seeds(rows: list[dict]) -> dict:
         stat = STAT.get(r["kpi"], "p50")
         groups.setdefault((r.get("base", r["scenario"]), r["scheme"], r["kpi"]), (r["unit"], stat, []))[2].append(
             float(r[stat]))
-    return {k: (*_ci(np.array(v)), len(v), unit, stat) for k, (unit, stat, v) in groups.items()}
+    return {k: (*t_interval(v), len(v), unit, stat) for k, (unit, stat, v) in groups.items()}
 
 
 def solver_table(solve_rows: list[dict]) -> list[dict]:
