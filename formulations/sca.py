@@ -368,11 +368,10 @@ class ScaOptions:
     time_limit_s: float = _opt(120.0, "Solver time limit per round.", "s", lo=0.0, lo_open=True)
     fallback: str = _opt("round_robin", "Baseline used when the first round fails or the solver is not installed.",
                          choices=("round_robin", "greedy"))
-    tie_break: float = _opt(0.0, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
+    tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
                             " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
                             " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
-                            " 0 (default until docs/RESULTS.md is re-run with it): the plain PF objective; no effect under full"
-                            " buffer.", lo=0.0, hi=1.0)
+                            " 0: the plain PF objective. No effect under full buffer.", lo=0.0, hi=1.0)
 
 
 @register("illumination_sca_pf", ScaOptions)
