@@ -22,6 +22,38 @@ from .config import ConfigError, load_study
 from ._memory import return_freed_memory  # noqa: E402
 
 
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM during a run: every child process has been stopped; exit 128 + signal number."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        self.signum, self.name, self.hint = signum, signal.Signals(signum).name, ""
+        super().__init__(self.name)
+
+
+class _stop_on_signals:
+    """Within the block (every command), SIGINT and SIGTERM raise Interrupted in the main thread, so that
+    the pools' finally clauses stop their child processes (pipeline.run_group); the previous handlers are
+    restored after."""
+
+    def __enter__(self):
+        import signal
+
+        def handler(signum, frame):
+            raise Interrupted(signum)
+
+        self.old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        for s, h in self.old.items():
+            signal.signal(s, h)
+        return False
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2, no usage dump
         self.exit(2, f"lmcsn: error: {message}\n")
@@ -89,6 +121,54 @@ def cmd_link_budget(args) -> int:
     return 0
 
 
+def _prepare_run_dir(out, study, names, schemes, n, args) -> dict | None:
+    """Check the run directory before anything is written (ConfigError otherwise) and create it: a new or
+    empty directory, a run of the same study (resumed with --resume, replaced without), or anything with
+    --overwrite. Returns the manifest of the run found there, if any."""
+    import shutil
+
+    if args.overwrite and args.resume:
+        raise ConfigError("--overwrite", True, "not together with --resume (resume keeps a run; overwrite replaces it)")
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", str(out), "a directory (this path is an existing file)")
+    old = None
+    mpath = out / "manifest.json"
+    if mpath.exists():
+        try:
+            old = json.loads(mpath.read_text())
+        except (OSError, ValueError):
+            old = {}
+    if args.resume:
+        if old is None:
+            raise ConfigError("--resume", str(out), "a run directory with a manifest.json (start the run without --resume)")
+        if not old:
+            raise ConfigError("--resume", str(out), "a run directory with a readable manifest.json")
+        if old.get("study_sha256") != study.sha256:
+            raise ConfigError("--resume", str(out), "a run of the same study: the study file changed since the run began")
+        if old.get("schemes") != schemes or old.get("scenarios") != names or old.get("snapshots_requested") != n:
+            raise ConfigError("--resume", str(out), f"the same scenarios, schemes and snapshots as the run "
+                              f"({old.get('scenarios')}, {old.get('schemes')}, {old.get('snapshots_requested')})")
+    elif not args.overwrite and out.is_dir():
+        if old is None and any(out.iterdir()):
+            raise ConfigError("--out", str(out), "a new or empty directory, or a run directory of this study (it holds"
+                              " other files and no manifest.json; --overwrite replaces its contents)")
+        if old is not None and old.get("study_sha256") != study.sha256:
+            what = f"study {old.get('study_file')!r}" if old.get("study_file") else "another study"
+            raise ConfigError("--out", str(out), f"a new directory or a run of this study (it holds a run of {what};"
+                              " --overwrite replaces it)")
+    if args.overwrite and out.is_dir() and (old is None or old.get("study_sha256") != study.sha256):
+        for child in out.iterdir():  # another study's run (or other files), replaced as asked
+            shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".lmcsn-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError("--out", str(out), f"a writable directory ({exc.strerror})") from None
+    return old if old else None
+
+
 def cmd_run(args) -> int:
     import datetime as dt
     import json
@@ -96,7 +176,7 @@ def cmd_run(args) -> int:
     import shutil
     from pathlib import Path
 
-    from . import __version__, report, runner, store
+    from . import __version__, report, runner, snapshot, store
     from .scheme import scheme_names
 
     study = load_study(args.study)
@@ -126,31 +206,30 @@ def cmd_run(args) -> int:
         raise ConfigError("--scheduler", args.scheduler, "only with --backend dask")
     if args.checkpoint_every < 1:
         raise ConfigError("--checkpoint-every", args.checkpoint_every, "an integer >= 1")
+    if not args.connect_timeout > 0:
+        raise ConfigError("--connect-timeout", args.connect_timeout, "a number of seconds > 0")
+    if args.max_memory_gb is not None and not args.max_memory_gb > 0:
+        raise ConfigError("--max-memory-gb", args.max_memory_gb, "a number of GB > 0")
+    for name in names:  # before any process starts or anything is written: cells exist, hotspots fit
+        snapshot.target_cells(study.scenario(name))
     out = Path(args.out if args.out else Path("runs") / first.study.name)
-    study_copy = out / "study.toml"
-    if args.resume:
-        mpath = out / "manifest.json"
-        if not mpath.exists():
-            raise ConfigError("--resume", str(out), "a run directory with a manifest.json (start the run without --resume)")
-        try:
-            old = json.loads(mpath.read_text())
-        except (OSError, ValueError):
-            raise ConfigError("--resume", str(out), "a run directory with a readable manifest.json") from None
-        if old.get("study_sha256") != study.sha256:
-            raise ConfigError("--resume", str(out), "a run of the same study: the study file changed since the run began")
-        if old.get("schemes") != schemes or old.get("scenarios") != names or old.get("snapshots_requested") != n:
-            raise ConfigError("--resume", str(out), f"the same scenarios, schemes and snapshots as the run "
-                              f"({old.get('scenarios')}, {old.get('schemes')}, {old.get('snapshots_requested')})")
+    old = _prepare_run_dir(out, study, names, schemes, n, args)
     out = out.resolve()  # workers (a Dask cluster too) may run elsewhere than the CLI's directory
     study_copy = out / "study.toml"
-    out.mkdir(parents=True, exist_ok=True)
     if not args.resume:
+        if old is not None:
+            print(f"lmcsn: note: {out} holds {'a complete' if old.get('complete') else 'an incomplete'} run of this"
+                  f" study ({', '.join(old.get('scenarios', []))}); starting afresh (--resume keeps its valid"
+                  " records)", file=sys.stderr)
         store.write_manifest(out, {"study_sha256": study.sha256, "complete": False})  # before deleting anything
         for sub in ("records", "state", "figures"):
             if (out / sub).is_dir():
                 shutil.rmtree(out / sub)  # a fresh run: nothing of an earlier run may be read as data
         (out / "run.log").unlink(missing_ok=True)
-    for old_f in ("kpis.csv", "kpis.md", "kpis.tex", "decisions.csv"):
+    else:
+        for tmp in out.rglob(".*.tmp"):  # a write cut short by a signal or a kill: never a record
+            tmp.unlink(missing_ok=True)
+    for old_f in ("kpis.csv", "kpis.md", "kpis.tex", "decisions.csv", "summary.html"):
         (out / old_f).unlink(missing_ok=True)
     store.atomic_write_bytes(study_copy, Path(args.study).read_bytes())
     manifest = {"study_file": str(args.study), "study_sha256": study.sha256, "seed": first.study.seed,
@@ -160,12 +239,19 @@ def cmd_run(args) -> int:
                 "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
     store.write_manifest(out, manifest)
     t_sim = __import__("time").perf_counter()
-    if args.backend == "dask":
-        done = runner.run_dask(str(study_copy), names, schemes, n, str(out), bool(args.resume), args.checkpoint_every,
-                               args.quiet, args.scheduler, workers)
-    else:
-        done = runner.run_local(str(study_copy), names, schemes, n, str(out), bool(args.resume),
-                                args.checkpoint_every, args.quiet, workers)
+    try:
+        if args.backend == "dask":
+            done = runner.run_dask(str(study_copy), names, schemes, n, str(out), bool(args.resume),
+                                   args.checkpoint_every, args.quiet, args.scheduler, workers,
+                                   connect_timeout_s=args.connect_timeout)
+        else:
+            done = runner.run_local(str(study_copy), names, schemes, n, str(out), bool(args.resume),
+                                    args.checkpoint_every, args.quiet, workers)
+    except Interrupted as exc:
+        manifest.update(interrupted=exc.name, interrupted_utc=dt.datetime.now(dt.timezone.utc).isoformat())
+        store.write_manifest(out, manifest)  # still "complete": false; the records written so far are valid
+        exc.hint = f"the run in {out} is incomplete and resumable: rerun the same command with --resume"
+        raise
     for d in done:
         manifest["snapshots_done"][d["scenario"]] = n[d["scenario"]]
     manifest["timings_s"] = {d["chain"]: d["timings"] for d in done}
@@ -340,66 +426,117 @@ def cmd_validate(args) -> int:
     return 0 if all(c.passed is not False for c in checks) else 1
 
 
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Help text as written (the examples keep their lines)."""
+
+
+def _sub(sub, name: str, help_: str, examples: list[str]):
+    """A subcommand whose help ends with worked examples."""
+    return sub.add_parser(name, help=help_, description=help_, formatter_class=_Help,
+                          epilog="examples:\n" + "\n".join(f"  {e}" for e in examples))
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="lmcsn", description="LEO mega-constellation network toolkit")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    g = sub.add_parser("geometry", help="target/interfering satellites and N-asset coverage per snapshot")
-    g.add_argument("study")
-    g.add_argument("--scenario", default=None)
-    g.add_argument("--snapshots", type=int, default=None)
-    g.add_argument("--json", action="store_true")
+    from . import __version__
+
+    p = _Parser(prog="lmcsn", description="LEO mega-constellation network toolkit: physical layer, beam illumination"
+                " and scheduling schemes, KPI tables. `lmcsn command --help` for each command.",
+                formatter_class=_Help, epilog="examples:\n  lmcsn run studies/paper.toml --scenario ue100 --snapshots 3\n"
+                "  lmcsn validate")
+    p.add_argument("--version", action="version", version=f"lmcsn {__version__}",
+                   help="print the package version and exit")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="command")
+    study_help = "study TOML file (docs/CONFIG.md), e.g. studies/paper.toml"
+    scen_help = "scenario of the study (default: its first)"
+
+    g = _sub(sub, "geometry", "target/interfering satellites and N-asset coverage per snapshot",
+             ["lmcsn geometry studies/paper.toml --snapshots 3", "lmcsn geometry studies/paper.toml --json"])
+    g.add_argument("study", help=study_help)
+    g.add_argument("--scenario", default=None, help=scen_help)
+    g.add_argument("--snapshots", type=int, default=None, help="snapshots (default: all of time.n_snapshots)")
+    g.add_argument("--json", action="store_true", help="machine-readable output on stdout (default: a text table)")
     g.set_defaults(func=cmd_geometry)
-    lb = sub.add_parser("link-budget", help="TR 38.821-style link budget at one elevation")
-    lb.add_argument("study")
-    lb.add_argument("--scenario", default=None)
-    lb.add_argument("--elevation-deg", type=float, default=90.0)
-    lb.add_argument("--beam", choices=("service", "broadcast"), default="service")
-    lb.add_argument("--json", action="store_true")
+
+    lb = _sub(sub, "link-budget", "TR 38.821-style link budget at one elevation",
+              ["lmcsn link-budget studies/paper.toml --elevation-deg 30",
+               "lmcsn link-budget studies/paper.toml --beam broadcast --json"])
+    lb.add_argument("study", help=study_help)
+    lb.add_argument("--scenario", default=None, help=scen_help)
+    lb.add_argument("--elevation-deg", type=float, default=90.0, help="elevation angle, degrees (default 90: nadir)")
+    lb.add_argument("--beam", choices=("service", "broadcast"), default="service",
+                    help="which beam's array and EIRP (default service)")
+    lb.add_argument("--json", action="store_true", help="machine-readable output on stdout (default: a text table)")
     lb.set_defaults(func=cmd_link_budget)
-    r = sub.add_parser("run", help="simulate the user plane and write the KPI tables and figures")
-    r.add_argument("study")
+
+    r = _sub(sub, "run", "simulate the user plane and write the KPI tables and figures",
+             ["lmcsn run studies/paper.toml --scenario ue100 --snapshots 3 --out runs/paper",
+              "lmcsn run studies/paper.toml --scenario ue100 --snapshots 3 --out runs/paper --resume",
+              "lmcsn run studies/opt_vs_heuristics.toml --scenario full_buffer --schemes round_robin,illumination_sca_pf"])
+    r.add_argument("study", help=study_help)
     r.add_argument("--scenario", default=None, help="one scenario, or every seed and grid point of a swept one"
                    " (default: all of the study)")
-    r.add_argument("--schemes", default=None, help="comma-separated user-plane schemes (default: the study's)")
-    r.add_argument("--snapshots", type=int, default=None, help="snapshots per scenario (default 30)")
-    r.add_argument("--out", default=None, help="run directory (default runs/STUDY_NAME)")
-    r.add_argument("--quiet", action="store_true")
-    r.add_argument("--results", default=None, help="also write the results page to this markdown file (as `lmcsn"
-                   " report --results`)")
-    r.add_argument("--resume", action="store_true", help="keep valid stored snapshots, compute the rest")
-    r.add_argument("--workers", type=int, default=None, help="consumer processes (default: all cores): chains of schemes sharing the snapshots of one producer")
-    r.add_argument("--checkpoint-every", type=int, default=10, help="snapshots between state checkpoints")
+    r.add_argument("--schemes", default=None, help="comma-separated user-plane schemes (default: the study's"
+                   " schemes.user_plane)")
+    r.add_argument("--snapshots", type=int, default=None, help="snapshots per scenario (default: 30, or fewer"
+                   " when time.n_snapshots is smaller)")
+    r.add_argument("--out", default=None, help="run directory (default runs/STUDY_NAME); it must be new, empty or"
+                   " a run of the same study unless --overwrite")
+    r.add_argument("--overwrite", action="store_true", help="replace whatever the run directory holds, e.g. a run"
+                   " of another study (default: refuse)")
+    r.add_argument("--resume", action="store_true", help="keep the valid stored snapshots of the run in --out and"
+                   " compute the rest (default: start afresh)")
+    r.add_argument("--quiet", action="store_true", help="no progress lines and no KPI table on stdout (default: both)")
+    r.add_argument("--results", default=None, help="also write the results page to this markdown file, as `lmcsn"
+                   " report --results` (default: none)")
+    r.add_argument("--workers", type=int, default=None, help="consumer processes: chains of schemes sharing the"
+                   " snapshots of one producer (default: all cores)")
+    r.add_argument("--checkpoint-every", type=int, default=10, help="snapshots between state checkpoints (default 10)")
+    r.add_argument("--max-memory-gb", type=float, default=None, help="refuse to start when the estimated peak memory"
+                   " exceeds this (default: the machine's available memory)")
     r.add_argument("--backend", choices=("processes", "dask"), default="processes",
-                   help="local process pool, or Dask distributed (optional extra lmcsn-opt[dask])")
-    r.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster)")
+                   help="local process pool, or Dask distributed (optional extra lmcsn-opt[dask]; default processes)")
+    r.add_argument("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://host:8786 (default: a"
+                   " LocalCluster of --workers processes)")
+    r.add_argument("--connect-timeout", type=float, default=10.0, help="seconds to wait for the Dask scheduler"
+                   " (default 10)")
     r.set_defaults(func=cmd_run)
-    rp = sub.add_parser("report", help="regenerate every table and figure of a run from its stored records")
-    rp.add_argument("run_dir")
-    rp.add_argument("--quiet", action="store_true")
+
+    rp = _sub(sub, "report", "regenerate every table and figure of a run from its stored records",
+              ["lmcsn report runs/paper", "lmcsn report runs/opt_vs_heuristics --results docs/RESULTS.md"])
+    rp.add_argument("run_dir", help="a run directory written by `lmcsn run`")
+    rp.add_argument("--quiet", action="store_true", help="no KPI table on stdout (default: print it)")
     rp.add_argument("--results", default=None, help="also write the results page (KPIs with 95 %% intervals across"
-                    " seeds, solver table, trade-off figure) to this markdown file, e.g. docs/RESULTS.md")
+                    " seeds, solver table, trade-off figure) to this markdown file, e.g. docs/RESULTS.md (default: none)")
     rp.set_defaults(func=cmd_report)
-    c = sub.add_parser("compare", help="formulations x solvers on the same snapshots: solvers.csv/md/tex")
-    c.add_argument("study")
-    c.add_argument("--scenario", default=None)
-    c.add_argument("--formulations", default=None, help="comma-separated (default: all)")
-    c.add_argument("--solvers", default=None, help="comma-separated: clarabel,osqp,highs,scs (default: installed)")
+
+    c = _sub(sub, "compare", "formulations x solvers on the same snapshots: solvers.csv/md/tex",
+             ["lmcsn compare studies/paper.toml --snapshots 1", "lmcsn compare studies/paper.toml --solvers clarabel,highs"])
+    c.add_argument("study", help=study_help)
+    c.add_argument("--scenario", default=None, help=scen_help)
+    c.add_argument("--formulations", default=None, help="comma-separated formulations (default: all)")
+    c.add_argument("--solvers", default=None, help="comma-separated: clarabel,osqp,highs,scs (default: the installed"
+                   " ones)")
     c.add_argument("--snapshots", type=int, default=None, help="snapshots (default 3)")
     c.add_argument("--out", default=None, help="output directory (default runs/STUDY_NAME_compare)")
-    c.add_argument("--quiet", action="store_true")
+    c.add_argument("--quiet", action="store_true", help="no progress and no table on stdout (default: both)")
     c.set_defaults(func=cmd_compare)
-    cb = sub.add_parser("calibrate", help="TR 38.821 single-satellite calibration: coupling loss, SIR, SINR")
-    cb.add_argument("study")
-    cb.add_argument("--scenario", default=None)
-    cb.add_argument("--json", action="store_true")
+
+    cb = _sub(sub, "calibrate", "TR 38.821 single-satellite calibration: coupling loss, SIR, SINR",
+              ["lmcsn calibrate studies/tr38821_sc9.toml", "lmcsn calibrate studies/tr38821_sc10.toml --json --no-figure"])
+    cb.add_argument("study", help="a calibration study, e.g. studies/tr38821_sc9.toml")
+    cb.add_argument("--scenario", default=None, help=scen_help)
+    cb.add_argument("--json", action="store_true", help="machine-readable output on stdout (default: a text table)")
     cb.add_argument("--out", default=None, help="directory of the CDF figure (default runs/STUDY_NAME_calibrate)")
-    cb.add_argument("--no-figure", action="store_true")
+    cb.add_argument("--no-figure", action="store_true", help="skip the CDF figure (default: write it)")
     cb.set_defaults(func=cmd_calibrate)
-    v = sub.add_parser("validate", help="every published number the project reproduces, ours beside it, pass/fail")
+
+    v = _sub(sub, "validate", "every published number the project reproduces, ours beside it, pass/fail",
+             ["lmcsn validate", "lmcsn validate --snapshots 12 --json"])
     v.add_argument("--snapshots", type=int, default=6, help="snapshots of the reference study (default 6)")
-    v.add_argument("--json", action="store_true")
+    v.add_argument("--json", action="store_true", help="machine-readable output on stdout (default: a markdown table)")
     v.set_defaults(func=cmd_validate)
-    sv = sub.add_parser("solvers", help="installed cvxpy solvers and the formulations each can take")
+
+    sv = _sub(sub, "solvers", "installed cvxpy solvers and the formulations each can take", ["lmcsn solvers"])
     sv.set_defaults(func=cmd_solvers)
     return p
 
@@ -410,10 +547,17 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     keep_freed_memory()
     try:
-        return args.func(args)
+        with _stop_on_signals():  # SIGINT / SIGTERM: a clean stop (children stopped, one line, 128 + signal)
+            return args.func(args)
     except ConfigError as exc:
         print(f"lmcsn: error: {exc}", file=sys.stderr)
         return 2
+    except (Interrupted, KeyboardInterrupt) as exc:
+        signum = exc.signum if isinstance(exc, Interrupted) else 2
+        hint = getattr(exc, "hint", "")
+        print(f"lmcsn: stopped by {'SIGINT' if signum == 2 else 'SIGTERM'}" + (f"; {hint}" if hint else ""),
+              file=sys.stderr)
+        return 128 + signum
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -22,7 +22,9 @@ import multiprocessing as mp
 import os
 import pickle
 import queue
+import signal
 import sys
+import threading
 import time
 import traceback
 
@@ -34,6 +36,7 @@ PRIORITY_AFTER, LIGHT_SHARE, LIGHT_NICE = 3, 0.7, 10  # see _lower_light_chains
 DEAD_GRACE_S = 5.0  # a child seen dead without its "done" fails the group after this long
 _ALIGN = 64
 _POLL_S = 1.0  # children check every second that the parent still lives
+STOP = threading.Event()  # set when a run stops: every group's monitor (a thread when groups run at once) stops its children
 
 
 class _Pickler(pickle.Pickler):
@@ -129,11 +132,19 @@ def _get(q, parent=None):
                 sys.exit(1)
 
 
+def _child_signals() -> None:
+    """A child stops at once on SIGTERM (the parent's terminate) and leaves SIGINT (a terminal's Ctrl-C,
+    sent to the whole process group) to the parent, which stops the children: no tracebacks from them."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _producer(study_path, scenario, n, feeds, releases, control, status, n_slots):
     from . import orbits, snapshot
     from ._memory import keep_freed_memory
     from .config import load_study
 
+    _child_signals()
     try:
         keep_freed_memory()
         t0 = time.perf_counter()
@@ -192,6 +203,7 @@ def _consumer(cid, study_path, units, n, out_dir, resume, checkpoint_every, feed
     from ._memory import keep_freed_memory
     from .runner import StoredChain, step_chains
 
+    _child_signals()
     try:
         keep_freed_memory()
         chains = [StoredChain(study_path, s, up, cp, n, out_dir, resume, checkpoint_every) for s, up, cp in units]
@@ -301,6 +313,8 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
     finished: set = set()
     try:
         while len(finished) < len(children):
+            if STOP.is_set():  # another group's monitor (or the main thread) is stopping the run
+                raise RuntimeError("stopped")
             try:
                 kind, who, payload = status.get(timeout=0.5)
             except queue.Empty:
@@ -381,6 +395,13 @@ def run_groups(study_path, groups, scheme_names, n_snapshots, out_dir, resume, c
     # several groups at once: their monitors are threads of this process, which must not fork
     from concurrent.futures import ThreadPoolExecutor
 
+    STOP.clear()
     with ThreadPoolExecutor(at_once) as ex:
         futures = [ex.submit(run_group, *a, "spawn") for a in args]
-        return [r for f in futures for r in f.result()]
+        try:
+            return [r for f in futures for r in f.result()]
+        except BaseException:  # a failed group or a signal (raised in this thread): stop the other groups too
+            STOP.set()
+            for f in futures:
+                f.cancel()
+            raise

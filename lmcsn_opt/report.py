@@ -183,9 +183,10 @@ def cdf_points(x_sorted: np.ndarray, n_max: int = 4000):
     return x_sorted[idx], (idx + 1) / n
 
 
-def _save(fig, path: Path) -> None:
+def _save(fig, path: Path, dpi: int = 110, bbox_inches: str | None = "tight") -> None:
+    """A figure as PNG, written atomically (complete or absent)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches=bbox_inches)
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -232,12 +233,15 @@ def write_figures(out: Path, result) -> list[str]:
     scen = result.cfg.scenario
     written = []
     fig, ax = plt.subplots(figsize=(6, 4))
+    positive = False
     for run in result.runs:
         x = kpi.user_experienced_data_rate(run.records, np.float32)  # a figure: float32, sorted in place
         x.sort()
         if x.size:
             ax.plot(*cdf_points(x), label=run.name)
-    ax.set_xscale("log")
+            positive = positive or bool(x[-1] > 0)
+    if positive:  # a log axis needs a positive rate (a snapshot without a satellite over the area has none)
+        ax.set_xscale("log")
     ax.set_xlabel("user experienced data rate (Mbit/s)")
     ax.set_ylabel("CDF")
     ax.set_title(f"{scen}: per-UE experienced rate")

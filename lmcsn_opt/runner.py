@@ -65,10 +65,12 @@ def record_of(snap, res: evaluate.EvalResult) -> kpi.SnapshotRecord:
     d_serv = np.full(nc, np.nan)
     on = link >= 0
     d_serv[on] = snap.slant_m[snap.link_row[link[on]], np.arange(nc)[on]] / SPEED_OF_LIGHT_MPS
-    el = np.where(snap.visible, snap.elevation_rad, -np.inf)
-    best = np.argmax(el, axis=0)
-    d_near = snap.slant_m[best, np.arange(nc)].astype(float) / SPEED_OF_LIGHT_MPS
-    d_near[~snap.visible.any(axis=0)] = np.nan
+    d_near = np.full(nc, np.nan)  # no visible satellite: no delay (a snapshot may see none over the area)
+    if snap.visible.shape[0]:
+        el = np.where(snap.visible, snap.elevation_rad, -np.inf)
+        best = np.argmax(el, axis=0)
+        d_near = snap.slant_m[best, np.arange(nc)].astype(float) / SPEED_OF_LIGHT_MPS
+        d_near[~snap.visible.any(axis=0)] = np.nan
     has = res.active_s > 0
     rate = (res.served_bits[has] / res.active_s[has]).astype(np.float32)
     return kpi.SnapshotRecord(
@@ -408,31 +410,148 @@ def load_results(out_dir, study, scenarios: list, scheme_names: list, n_snapshot
     return results
 
 
-def run_dask(study_path: str, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str,
-             resume: bool, checkpoint_every: int, quiet: bool, scheduler: str | None, workers: int) -> list:
-    """Run the chains (run_chain tasks, see dask_jobs) on a Dask cluster: the scheduler at
-    ``scheduler``, or a LocalCluster of ``workers`` single-threaded worker processes. The chains write
-    to the shared run directory, so the workers must see the same file system (a LocalCluster does; on
-    a cluster, a shared volume)."""
+DASK_ALLOWED_FAILURES = 3
+"""How often a task may lose its worker (process killed, out of memory, machine gone) and still be run
+again: distributed.scheduler.allowed-failures (the Dask default), set explicitly on our LocalCluster;
+one more loss fails the run with distributed.KilledWorker (a chain that kills every worker it runs
+on, e.g. out of memory). An external scheduler uses its own setting."""
+
+
+def _dask_connect(scheduler: str, timeout_s: float):
+    """A Client of the Dask scheduler at ``scheduler``, or ConfigError naming --scheduler after about
+    ``timeout_s``. Client(timeout=) bounds the TCP connect but not distributed's handshake, which waits
+    for ever on a port that accepts and stays silent (a tunnel or proxy with nothing behind it), so a
+    probe connection bounded as a whole comes first, in its own thread and event loop (the caller's
+    may be running, e.g. in a notebook)."""
+    import asyncio
+    import threading
+
+    from distributed import Client
+    from distributed.comm import connect
+    from distributed.security import Security
+
+    from .config import ConfigError
+
+    async def probe():
+        args = Security().get_connection_args("client")  # tls settings from the dask config, as Client's
+        comm = await asyncio.wait_for(connect(scheduler, timeout=timeout_s, **args), timeout_s)
+        await comm.close()
+
+    failed: list = []
+
+    def attempt():
+        try:
+            asyncio.run(probe())
+        except BaseException as exc:  # reported to the caller's thread
+            failed.append(exc)
+
+    t = threading.Thread(target=attempt, name="lmcsn-dask-probe", daemon=True)
+    t.start()
+    t.join(timeout_s + 5.0)  # probe() ends by timeout_s; a name lookup that hangs is abandoned here
+    exc = failed[0] if failed else (TimeoutError() if t.is_alive() else None)
+    if exc is None:
+        try:
+            return Client(scheduler, timeout=timeout_s)
+        except Exception as e:  # it went away between the probe and now
+            exc = e
+    if isinstance(exc, OSError):  # refused, unreachable, unknown host, timed out, silent
+        raise ConfigError("--scheduler", scheduler, f"a reachable Dask scheduler (no connection within {timeout_s:g}"
+                          " s; check the address or --connect-timeout)") from None
+    why = (str(exc).splitlines() or [""])[0]  # bad scheme, tls without a configuration, not a Dask scheduler
+    raise ConfigError("--scheduler", scheduler, f"a reachable Dask scheduler ({type(exc).__name__}: {why})") from None
+
+
+def dask_chain(attempt_file: str, study_path: str, scenario: str, up: list, cp: list, n_snapshots: int,
+               out_dir: str, resume: bool, checkpoint_every: int, quiet: bool) -> dict:
+    """run_chain as a Dask task. Dask runs a task again when its worker is lost (DASK_ALLOWED_FAILURES);
+    ``attempt_file`` (unique to the task and the run) tells the rerun apart. A rerun resumes (StoredChain,
+    as ``--resume``: valid records kept, restart from the newest checkpoint; the records are the same
+    bits either way, as a chain is deterministic), so a lost worker costs at most checkpoint_every
+    snapshots, but only when everything of the chain in the store was written by this run: the first
+    attempt finds no records and no checkpoints of the chain's schemes, or the caller asked to resume.
+    Otherwise (a fresh run into a directory holding an earlier run's files, which are overwritten one
+    by one) the rerun starts from scratch like the first attempt."""
+    from pathlib import Path
+
+    from . import store
+
+    mark = Path(attempt_file)
+    if mark.exists():
+        resume = resume or mark.read_text() == "resume"
+    else:
+        clean = not any(any(store.record_path(out_dir, scenario, x, 0).parent.glob("*.npz"))
+                        or any(store.checkpoint_path(out_dir, scenario, x, 0).parent.glob("*.pkl")) for x in up + cp)
+        store.atomic_write_text(mark, "resume" if resume or clean else "restart")  # before anything is written
+    return run_chain(study_path, scenario, up, cp, n_snapshots, out_dir, resume, checkpoint_every, quiet)
+
+
+def dask_local_client(workers: int):
+    """A Client of a new LocalCluster of ``workers`` single-threaded worker processes (context manager;
+    closes both): DASK_WORKER_ENV before each worker process starts, a killed worker is restarted by
+    its nanny and its task rerun, up to DASK_ALLOWED_FAILURES times."""
+    import contextlib
+
     import dask
     from distributed import Client, LocalCluster
 
-    from .config import load_study
+    @contextlib.contextmanager
+    def client():
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": DASK_WORKER_ENV}), \
+                LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                             scheduler_kwargs={"allowed_failures": DASK_ALLOWED_FAILURES}) as cluster, \
+                Client(cluster) as c:
+            yield c
 
+    return client()
+
+
+def dask_gather(client, study, study_path: str, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str,
+                resume: bool, checkpoint_every: int, quiet: bool, n_workers: int) -> list:
+    """The chains of dask_jobs as dask_chain tasks on ``client``'s cluster, one result dict per chain.
+    Task keys name the chain (lmcsn-chain-SCENARIO/SCHEMES-RUN)."""
+    import shutil
+    import uuid
+    from pathlib import Path
+
+    jobs = dask_jobs(study, scenarios, scheme_names, n_snapshots, out_dir, resume, checkpoint_every, quiet, n_workers,
+                     study_path)
+    token = uuid.uuid4().hex[:12]
+    attempts = Path(out_dir) / "state" / ".dask-attempts" / token
+    marks = [str(attempts / f"{i}") for i in range(len(jobs))]
+    keys = [f"lmcsn-chain-{j[1]}/{'+'.join(list(j[2]) + list(j[3]))}-{token}" for j in jobs]
+    try:
+        return client.gather(client.map(dask_chain, marks, *zip(*jobs), key=keys))
+    finally:
+        shutil.rmtree(attempts, ignore_errors=True)
+        try:
+            attempts.parent.rmdir()
+        except OSError:  # other runs' markers, or already gone
+            pass
+
+
+def run_dask(study_path: str, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str,
+             resume: bool, checkpoint_every: int, quiet: bool, scheduler: str | None, workers: int,
+             connect_timeout_s: float = 10.0) -> list:
+    """Run the chains (run_chain in dask_chain tasks, see dask_jobs) on a Dask cluster: the scheduler at
+    ``scheduler``, or a LocalCluster of ``workers`` single-threaded worker processes. The chains write
+    to the shared run directory, so the workers must see the same file system (a LocalCluster does; on
+    a cluster, a shared volume). A scheduler that does not answer within ``connect_timeout_s`` is a
+    ConfigError naming --scheduler. A task whose worker is lost is rerun (dask_chain,
+    DASK_ALLOWED_FAILURES), with the same records."""
+    import math
+
+    from .config import ConfigError, load_study
+
+    if not (isinstance(connect_timeout_s, (int, float)) and math.isfinite(connect_timeout_s) and connect_timeout_s > 0):
+        raise ConfigError("--connect-timeout", connect_timeout_s, "a finite number of seconds > 0")
     study = load_study(study_path)
-
-    def go(client, n_workers):
-        jobs = dask_jobs(study, scenarios, scheme_names, n_snapshots, out_dir, resume, checkpoint_every, quiet,
-                         n_workers, study_path)
-        return client.gather(client.map(run_chain, *zip(*jobs), pure=False))
-
     if scheduler:
-        with Client(scheduler) as client:
-            return go(client, sum(client.nthreads().values()))
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": DASK_WORKER_ENV}), \
-            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                         dashboard_address=None) as cluster, Client(cluster) as client:
-        return go(client, workers)
+        with _dask_connect(scheduler, float(connect_timeout_s)) as client:
+            return dask_gather(client, study, study_path, scenarios, scheme_names, n_snapshots, out_dir, resume,
+                               checkpoint_every, quiet, sum(client.nthreads().values()))
+    with dask_local_client(workers) as client:
+        return dask_gather(client, study, study_path, scenarios, scheme_names, n_snapshots, out_dir, resume,
+                           checkpoint_every, quiet, workers)
 
 
 # Dask runs a task in a worker thread, whose own glibc arena cannot hold the large per-snapshot arrays

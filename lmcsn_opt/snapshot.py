@@ -84,14 +84,28 @@ def beam_power_w(eirp_density_dbw_per_mhz: float, bandwidth_hz: float, peak_gain
     return float(db_to_lin(eirp_density_dbw_per_mhz + 10 * np.log10(bandwidth_hz / 1e6) - peak_gain_dbi))
 
 
+def target_cells(cfg) -> np.ndarray:
+    """The service cells of the target area, checked against the study (ConfigError): at least one cell,
+    and no more hotspots than cells. Cheap (H3 tiling only): the CLI checks every scenario with it
+    before a run starts any process."""
+    a = cfg.area
+    box = (a.lat_min_deg, a.lat_max_deg, a.lon_min_deg, a.lon_max_deg)
+    res_s = cfg.service_beams.h3_resolution
+    cells = cellmod.tile_box(*box, res_s)
+    if cells.size == 0:
+        raise ConfigError("area", box, f"a box holding at least one H3 cell centre at resolution {res_s}")
+    if cfg.cells.n_hotspots > cells.size:
+        raise ConfigError("cells.n_hotspots", cfg.cells.n_hotspots,
+                          f"an integer from 0 to the area's {cells.size} service cells (H3 resolution {res_s})")
+    return cells
+
+
 def build_scene(cfg) -> Scene:
     """Tile the target area and its margin, place sample points, pick hotspots, set arrays and powers."""
     a = cfg.area
     box = (a.lat_min_deg, a.lat_max_deg, a.lon_min_deg, a.lon_max_deg)
     res_s, res_b = cfg.service_beams.h3_resolution, cfg.broadcast_beams.h3_resolution
-    cells = cellmod.tile_box(*box, res_s)
-    if cells.size == 0:
-        raise ConfigError("area", box, f"a box holding at least one H3 cell centre at resolution {res_s}")
+    cells = target_cells(cfg)
     lat, lon = cellmod.centres_deg(cells)
     pos, up = geometry.geodetic_to_ecef(lat, lon)
     pts = cellmod.children(cells, cfg.cells.sample_resolution_offset)
