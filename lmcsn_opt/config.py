@@ -31,7 +31,34 @@ class ConfigError(ValueError):
 
     def __init__(self, key: str, value: Any, allowed: str):
         self.key, self.value, self.allowed = key, value, allowed
-        super().__init__(f"{key} = {value!r}: {allowed}")
+        super().__init__(f"{key} = {_show(value)}: {allowed}")
+
+
+def _show(value: Any) -> str:
+    """repr of a bad value; an integer beyond 64 bits as its size (its repr may fail: int max str digits)."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"<{value.bit_length()}-bit integer>"
+    return repr(value)
+
+
+def _name(key: str) -> str:
+    """A key of the study as shown in errors; the empty TOML key "" stays visible."""
+    return key if key else '""'
+
+
+_INT64 = 2**63
+
+
+def _check_integers(node: Any, key: str) -> None:
+    """TOML integers are 64-bit (tomllib reads any size): a bigger one is an error naming its key."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _check_integers(v, f"{key}.{_name(k)}" if key else _name(k))
+    elif isinstance(node, list):
+        for v in node:
+            _check_integers(v, key)
+    elif isinstance(node, int) and not isinstance(node, bool) and not -_INT64 <= node < _INT64:
+        raise ConfigError(key, node, "an integer from -2**63 to 2**63 - 1 (TOML integers are 64-bit)")
 
 
 _MISSING = object()
@@ -460,7 +487,7 @@ def _check_value(key: str, value: Any, meta) -> Any:
         if kind == "datetime":
             try:
                 _parse_datetime(value)
-            except ValueError:
+            except (ValueError, OverflowError):  # OverflowError: year 1 or 9999 shifted out of range to UTC
                 raise ConfigError(key, value, allowed) from None
     elif kind == "bool":
         if not isinstance(value, bool):
@@ -499,7 +526,7 @@ def _build_section(name: str, cls: type, base, raw: Any, prefix: str):
     updates = {}
     for k, v in raw.items():
         if k not in fields:
-            raise ConfigError(f"{key0}.{k}", v, "a known key of [" + name + "]: " + (", ".join(fields) or "(none: it takes no keys)"))
+            raise ConfigError(f"{key0}.{_name(k)}", v, "a known key of [" + name + "]: " + (", ".join(fields) or "(none: it takes no keys)"))
         updates[k] = _check_value(f"{key0}.{k}", v, fields[k].metadata)
     return dataclasses.replace(base, **updates)
 
@@ -512,7 +539,7 @@ def _scheme_options(raw: Any, current: dict, prefix: str) -> dict:
         raise ConfigError(f"{prefix}scheme_options", raw, "a table of [scheme_options.NAME] tables")
     for name, sub in raw.items():
         if name not in reg:
-            raise ConfigError(f"{prefix}scheme_options.{name}", "[table]", "a scheme name: " + ", ".join(reg))
+            raise ConfigError(f"{prefix}scheme_options.{_name(name)}", "[table]", "a scheme name: " + ", ".join(reg))
         base = current.get(name) or reg[name].options()
         current[name] = _build_section(name, reg[name].options, base, sub, f"{prefix}scheme_options.")
     return current
@@ -538,7 +565,7 @@ def _resolve(raw: dict, base: Config | None, scenario: str, prefix: str) -> Conf
             updates[name] = _scheme_options(sub, dict(cfg.scheme_options), prefix)
             continue
         if name not in SECTIONS:
-            raise ConfigError(f"{prefix}{name}", sub if not isinstance(sub, dict) else "[table]",
+            raise ConfigError(f"{prefix}{_name(name)}", sub if not isinstance(sub, dict) else "[table]",
                               "a known section: " + ", ".join(list(SECTIONS) + ["scheme_options", "scenarios", "sweep"]))
         updates[name] = _build_section(name, SECTIONS[name], getattr(cfg, name), sub, prefix)
     cfg = dataclasses.replace(cfg, scenario=scenario, **updates)
@@ -549,9 +576,17 @@ def _resolve(raw: dict, base: Config | None, scenario: str, prefix: str) -> Conf
 def parse_study(text: str, path: str = "<string>") -> Study:
     """Parse and validate study TOML text; raises ConfigError on any bad key or value."""
     try:
+        data = text.encode("utf-8")
+    except UnicodeEncodeError as exc:
+        raise ConfigError(path, "TOML", f"valid TOML in UTF-8 ({exc.reason}: {text[exc.start]!r} at character"
+                          f" {exc.start})") from None
+    try:
         raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except ValueError as exc:  # TOMLDecodeError, or an integer literal beyond int's str digit limit
         raise ConfigError(path, "TOML", f"valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(path, "TOML", "valid TOML (arrays or inline tables nested too deeply)") from None
+    _check_integers(raw, "")
     scen_raw = raw.pop("scenarios", None)
     sweep_raw = raw.pop("sweep", None)
     base = _resolve(raw, None, "default", "")
@@ -563,14 +598,14 @@ def parse_study(text: str, path: str = "<string>") -> Study:
             raise ConfigError("scenarios", scen_raw, "a non-empty table of [scenarios.NAME] tables")
         for name, over in scen_raw.items():
             if not _SAFE_NAME.fullmatch(name) or "__" in name:
-                raise ConfigError(f"scenarios.{name}", name, "a name of letters, digits, '_', '.', '+', '-' (not"
+                raise ConfigError(f"scenarios.{_name(name)}", name, "a name of letters, digits, '_', '.', '+', '-' (not"
                                   " starting with '.', without '__'), used in file paths")
             if not isinstance(over, dict):
                 raise ConfigError(f"scenarios.{name}", over, "a table of section overrides")
             scenarios[name] = _resolve(over, base, name, f"scenarios.{name}.")
     if sweep_raw is not None:
         scenarios = _sweep(sweep_raw, scenarios)
-    return Study(path=path, sha256=hashlib.sha256(text.encode()).hexdigest(), scenarios=scenarios)
+    return Study(path=path, sha256=hashlib.sha256(data).hexdigest(), scenarios=scenarios)
 
 
 def _sweep(raw: Any, scenarios: dict) -> dict:
