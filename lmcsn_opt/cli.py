@@ -176,7 +176,7 @@ def cmd_run(args) -> int:
     import shutil
     from pathlib import Path
 
-    from . import __version__, report, runner, snapshot, store
+    from . import __version__, memcheck, report, runner, snapshot, store
     from .scheme import scheme_names
 
     study = load_study(args.study)
@@ -206,12 +206,17 @@ def cmd_run(args) -> int:
         raise ConfigError("--scheduler", args.scheduler, "only with --backend dask")
     if args.checkpoint_every < 1:
         raise ConfigError("--checkpoint-every", args.checkpoint_every, "an integer >= 1")
-    if not args.connect_timeout > 0:
-        raise ConfigError("--connect-timeout", args.connect_timeout, "a number of seconds > 0")
+    if not 0 < args.connect_timeout < float("inf"):
+        raise ConfigError("--connect-timeout", args.connect_timeout, "a finite number of seconds > 0")
     if args.max_memory_gb is not None and not args.max_memory_gb > 0:
         raise ConfigError("--max-memory-gb", args.max_memory_gb, "a number of GB > 0")
     for name in names:  # before any process starts or anything is written: cells exist, hotspots fit
         snapshot.target_cells(study.scenario(name))
+    if not (args.backend == "dask" and args.scheduler):  # an external cluster's workers use their own memory
+        memcheck.check(study, names, schemes, workers, max_memory_gb=args.max_memory_gb, n_snapshots=n,
+                       backend=args.backend)
+    if args.backend == "dask" and args.scheduler:  # an unreachable scheduler: one line, before the run directory
+        runner._dask_connect(args.scheduler, args.connect_timeout).close()
     out = Path(args.out if args.out else Path("runs") / first.study.name)
     old = _prepare_run_dir(out, study, names, schemes, n, args)
     out = out.resolve()  # workers (a Dask cluster too) may run elsewhere than the CLI's directory

@@ -216,3 +216,23 @@ def test_every_option_has_help_with_its_default_and_every_command_an_example():
                 assert "default" in a.help, (name, a.option_strings)
     proc = run("run", "--help")
     assert proc.returncode == 0 and "examples:" in proc.stdout and "--overwrite" in proc.stdout
+
+
+# ----------------------------------------------------------------------------- memory
+
+
+@pytest.mark.parametrize("replacements, key", [
+    ((("planes = 60", "planes = 1000"), ("sats_per_plane = 30", "sats_per_plane = 1000")),
+     "constellation.planes x constellation.sats_per_plane"),
+    ((("[scenarios.ue100.traffic]\nue_per_cell = 100", "[scenarios.ue100.traffic]\nue_per_cell = 100000000"),),
+     "traffic.ue_per_cell"),
+])
+def test_huge_study_is_refused_before_allocation(tmp_path, replacements, key):
+    p = study_copy(tmp_path, *replacements)
+    t = time.monotonic()
+    assert_one_line_error(small_run(p, tmp_path / "run"), key, "GB", "--max-memory-gb")
+    assert time.monotonic() - t < 30 and not (tmp_path / "run").exists()
+
+
+def test_max_memory_gb_below_the_estimate_is_refused(tmp_path):
+    assert_one_line_error(small_run(PAPER, tmp_path / "run", "--max-memory-gb", "0.05"), "GB", "--max-memory-gb 0.05")

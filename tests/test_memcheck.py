@@ -1,0 +1,90 @@
+"""The memory estimate (lmcsn_opt.memcheck, issue 14): against measured peaks of real `lmcsn run`s on three
+study sizes (benchmarks/memory_estimate.py, about 40 s in all), and the refusal of studies that cannot fit."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from lmcsn_opt import memcheck
+from lmcsn_opt.config import ConfigError, load_study, parse_study
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("memory_estimate", ROOT / "benchmarks" / "memory_estimate.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+BENCH = _bench()
+
+
+@pytest.mark.parametrize("name,workers,snapshots", [("small", 1, 2), ("ues", 1, 2), ("sats", 1, 2), ("sats", 2, 4)])
+def test_estimate_within_factor_1_5_of_measured_peak(tmp_path, name, workers, snapshots):
+    r = BENCH.measure(BENCH.CASES[name][1], workers, snapshots, tmp_path, name)
+    ratio = r["estimate"] / r["measured"]
+    assert 1 / 1.5 <= ratio <= 1.5, (name, workers, r["estimate"], r["measured"])
+
+
+def test_the_three_sizes_are_driven_by_different_keys():
+    drivers = {}
+    for name, (_, over) in BENCH.CASES.items():
+        study = parse_study(BENCH.study_text(over))
+        est = memcheck.estimate_study(study, list(study.scenarios), ["round_robin"], 1, 2)
+        drivers[name] = next(d[0] for d in est.drivers if d[0] != "--workers")
+    assert drivers["ues"] == "traffic.ue_per_cell"
+    assert drivers["sats"].startswith("constellation.planes x constellation.sats_per_plane")
+
+
+def _paper(**over):
+    return parse_study(BENCH.study_text(over) if over else (ROOT / "studies" / "paper.toml").read_text())
+
+
+def test_a_million_satellites_is_refused_naming_the_constellation_keys():
+    study = _paper(**{"constellation.planes": 1000, "constellation.sats_per_plane": 1000})
+    est = memcheck.estimate(study.scenario(), ["round_robin"], 2, 30)
+    assert est.total_bytes > 10 * 23e9  # the run failed with "Unable to allocate 197 GiB"
+    assert est.drivers[0][0] == "constellation.planes x constellation.sats_per_plane"
+    with pytest.raises(ConfigError) as exc:
+        memcheck.check(study, list(study.scenarios), ["round_robin"], 2, n_snapshots=30)
+    msg = str(exc.value)
+    assert exc.value.key == "constellation.planes x constellation.sats_per_plane"
+    assert "\n" not in msg and "GB" in msg and "--max-memory-gb" in msg and "1000 x 1000" in msg
+    assert float(exc.value.value) == pytest.approx(est.total_gb, rel=1e-6)
+
+
+def test_1e8_ues_per_cell_is_refused_naming_the_traffic_key():
+    study = _paper(**{"traffic.ue_per_cell": 100_000_000})
+    est = memcheck.estimate(study.scenario(), ["round_robin"], 1, 30)
+    assert est.total_bytes > 10 * 23e9  # the run failed with "Unable to allocate 1.70 TiB"
+    with pytest.raises(ConfigError) as exc:
+        memcheck.check(study, list(study.scenarios), ["round_robin"], 1, n_snapshots=30)
+    assert exc.value.key == "traffic.ue_per_cell"
+    assert "100000000" in str(exc.value)
+
+
+def test_max_memory_gb_small_raises_large_passes():
+    study = load_study(ROOT / "studies" / "paper.toml")
+    names = list(study.scenarios)
+    with pytest.raises(ConfigError) as exc:
+        memcheck.check(study, names, ["round_robin"], 2, max_memory_gb=0.05, n_snapshots=30)
+    assert "--max-memory-gb 0.05" in str(exc.value) and "available 0.05 GB" in str(exc.value)
+    est = memcheck.check(study, names, ["round_robin"], 2, max_memory_gb=1000, n_snapshots=30)
+    assert 0.2e9 < est.total_bytes < 5e9
+    assert set(est.counts) == set(names)
+
+
+def test_reference_counts_from_the_config():
+    k = memcheck.counts(load_study(ROOT / "studies" / "paper.toml").scenario("ue100"), 30)
+    assert (k.n_cells, k.n_margin, k.n_bcells, k.n_points) == (2349, 4248, 335, 7)  # build_scene's
+    assert k.n_target_links == 2349 * 5 and k.n_ues == 238_900
+    assert 14 <= k.n_target_sats <= 18 and 100 <= k.n_interf <= 125  # 16 and 113 in snapshot 0
+
+
+def test_available_bytes_is_positive():
+    assert memcheck.available_bytes() > 0
