@@ -221,7 +221,7 @@ def feasible(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
 
 
 def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_rounds: int = 8, tolerance: float = 1e-3,
-              coupling_floor: float = 0.02, time_limit_s: float = 120.0, x0: np.ndarray | None = None,
+              coupling_floor: float = 0.02, time_limit_s: float = 300.0, x0: np.ndarray | None = None,
               tie_break: float = 0.0) -> ScaResult:
     """MM rounds from x0 (default: start_point) until a round raises the geometric-mean service by less
     than ``tolerance``, or max_rounds. A round's point is accepted only if it raises Phi (evaluated
@@ -365,7 +365,8 @@ class ScaOptions:
                             " this (relative).", lo=0.0, hi=1.0)
     coupling_floor: float = _opt(0.02, "Interferers weaker than this (x noise) at a cell enter as a constant at the"
                                  " current point instead of as program rows.", lo=0.0)
-    time_limit_s: float = _opt(120.0, "Solver time limit per round.", "s", lo=0.0, lo_open=True)
+    time_limit_s: float = _opt(300.0, "Solver wall-clock limit per round (measured first rounds: 70-205 s on 2 loaded"
+                               " cores, docs/MODEL.md).", "s", lo=0.0, lo_open=True)
     fallback: str = _opt("round_robin", "Baseline used when the first round fails or the solver is not installed.",
                          choices=("round_robin", "greedy"))
     tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
