@@ -409,38 +409,41 @@ def op_set_known(draw, doc):
     return tokens | {sec, key}
 
 
-def op_set_existing(draw, doc):
+def _pick_leaf(draw, doc):
+    """(parent table, path) of a key drawn from the document, or None when it has none."""
     paths = _paths(doc)
     if not paths:
-        return op_set_known(draw, doc)
+        return None
     path = draw(st.sampled_from(paths))
     node = doc
     for k in path[:-1]:
         node = node[k]
+    return node, path
+
+
+def op_set_existing(draw, doc):
+    picked = _pick_leaf(draw, doc)
+    if picked is None:
+        return op_set_known(draw, doc)
+    node, path = picked
     node[path[-1]] = draw(st.one_of(WILD, RAW))
     return set(path)
 
 
 def op_drop(draw, doc):
-    paths = _paths(doc)
-    if not paths:
+    picked = _pick_leaf(draw, doc)
+    if picked is None:
         return op_set_known(draw, doc)
-    path = draw(st.sampled_from(paths))
-    node = doc
-    for k in path[:-1]:
-        node = node[k]
+    node, path = picked
     del node[path[-1]]
     return set(path)
 
 
 def op_rename(draw, doc):
-    paths = _paths(doc)
-    if not paths:
+    picked = _pick_leaf(draw, doc)
+    if picked is None:
         return op_set_known(draw, doc)
-    path = draw(st.sampled_from(paths))
-    node = doc
-    for k in path[:-1]:
-        node = node[k]
+    node, path = picked
     new = _typo(draw, path[-1])
     node[new] = node.pop(path[-1])
     return set(path) | {new}
