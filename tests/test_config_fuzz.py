@@ -197,8 +197,8 @@ def _assert_good_error(exc: ConfigError, doc, path: str, tokens=None) -> None:
     if doc is None:  # not TOML (or not encodable): the error names the file
         assert exc.key in (path, "STUDY"), msg
         return
-    assert exc.key != "STUDY" and exc.key != path, msg
     names = [k or '""' for k in doc]  # an empty key is shown as ""
+    assert exc.key not in ("STUDY", path) or exc.key in names, msg  # TOML parsed: a key, unless one is so named
     assert any(exc.key == k or exc.key.startswith(k + ".") for k in names), (msg, list(doc))
     if tokens is not None:  # the mutations that were made: the error mentions one of them
         assert any((t or '""') in exc.key for t in tokens), (msg, sorted(tokens))
