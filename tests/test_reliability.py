@@ -179,7 +179,10 @@ def test_signal_stops_every_child_and_leaves_a_resumable_run(tmp_path, clean_run
     _, err = p.communicate(timeout=30)
     assert time.monotonic() - t < 2.0
     assert p.returncode == code, err
-    assert not [k for k in kids if _alive(k)]  # no orphans
+    while [k for k in kids if _alive(k)] and time.monotonic() - t < 2.0:  # e.g. the resource tracker, on EOF
+        time.sleep(0.05)
+    left = [k for k in kids if _alive(k)]
+    assert not left, [Path(f"/proc/{k}/cmdline").read_bytes()[:200] for k in left]  # no orphans, 2 s after the signal
     assert "Traceback" not in err and err.count("\n") == 1 and "--resume" in err, err
     m = json.loads((out / "manifest.json").read_text())
     assert m["complete"] is False and m["interrupted"] == sig.name
