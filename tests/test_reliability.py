@@ -169,11 +169,13 @@ def test_signal_stops_every_child_and_leaves_a_resumable_run(tmp_path, clean_run
     p = subprocess.Popen([sys.executable, "-m", "lmcsn_opt.cli", "run", str(PAPER), *RUN3, "--out", str(out)],
                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     t0 = time.monotonic()
-    while not (out / "records").is_dir() and time.monotonic() - t0 < 120:  # the pool is at work
+    kids: list = []
+    while len(kids) < 3 and p.poll() is None and time.monotonic() - t0 < 120:  # producer and consumers at work
         time.sleep(0.1)
-    time.sleep(2.0)
+        kids = _children(p.pid)
+    time.sleep(1.0)
     kids = _children(p.pid)
-    assert len(kids) >= 3, kids  # producer and consumer processes
+    assert len(kids) >= 3, kids
     t = time.monotonic()
     p.send_signal(sig)
     _, err = p.communicate(timeout=30)
