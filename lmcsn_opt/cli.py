@@ -227,14 +227,14 @@ def cmd_run(args) -> int:
                   f" study ({', '.join(old.get('scenarios', []))}); starting afresh (--resume keeps its valid"
                   " records)", file=sys.stderr)
         store.write_manifest(out, {"study_sha256": study.sha256, "complete": False})  # before deleting anything
-        for sub in ("records", "state", "figures"):
+        for sub in ("records", "state", "figures", "export"):
             if (out / sub).is_dir():
                 shutil.rmtree(out / sub)  # a fresh run: nothing of an earlier run may be read as data
         (out / "run.log").unlink(missing_ok=True)
     else:
         for tmp in out.rglob(".*.tmp"):  # a write cut short by a signal or a kill: never a record
             tmp.unlink(missing_ok=True)
-    for old_f in ("kpis.csv", "kpis.md", "kpis.tex", "decisions.csv", "summary.html"):
+    for old_f in ("kpis.csv", "kpis.md", "kpis.tex", "kpis_wide.tex", "decisions.csv", "summary.html"):
         (out / old_f).unlink(missing_ok=True)
     store.atomic_write_bytes(study_copy, Path(args.study).read_bytes())
     manifest = {"study_file": str(args.study), "study_sha256": study.sha256, "seed": first.study.seed,
@@ -244,14 +244,17 @@ def cmd_run(args) -> int:
                 "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
     store.write_manifest(out, manifest)
     t_sim = __import__("time").perf_counter()
+    from .formulations.common import verbose_solvers
+
     try:
-        if args.backend == "dask":
-            done = runner.run_dask(str(study_copy), names, schemes, n, str(out), bool(args.resume),
-                                   args.checkpoint_every, args.quiet, args.scheduler, workers,
-                                   connect_timeout_s=args.connect_timeout)
-        else:
-            done = runner.run_local(str(study_copy), names, schemes, n, str(out), bool(args.resume),
-                                    args.checkpoint_every, args.quiet, workers)
+        with verbose_solvers(args.verbose):  # the solvers' own output (also in the workers): stdout or nowhere
+            if args.backend == "dask":
+                done = runner.run_dask(str(study_copy), names, schemes, n, str(out), bool(args.resume),
+                                       args.checkpoint_every, args.quiet, args.scheduler, workers,
+                                       connect_timeout_s=args.connect_timeout)
+            else:
+                done = runner.run_local(str(study_copy), names, schemes, n, str(out), bool(args.resume),
+                                        args.checkpoint_every, args.quiet, workers)
     except Interrupted as exc:
         manifest.update(interrupted=exc.name, interrupted_utc=dt.datetime.now(dt.timezone.utc).isoformat())
         store.write_manifest(out, manifest)  # still "complete": false; the records written so far are valid
@@ -288,22 +291,12 @@ def _results_command(args, manifest: dict) -> str:
 
 def cmd_report(args) -> int:
     import datetime as dt
-    import json
     from pathlib import Path
 
-    from . import report, store
+    from . import report, results, store
 
     out = Path(args.run_dir)
-    mpath = out / "manifest.json"
-    if not mpath.exists() or not (out / "study.toml").exists():
-        raise ConfigError("RUN_DIR", str(out), "a run directory written by `lmcsn run` (manifest.json, study.toml)")
-    try:
-        m = json.loads(mpath.read_text())
-    except ValueError:
-        raise ConfigError("RUN_DIR", str(out), "a run directory with a readable manifest.json") from None
-    study = load_study(out / "study.toml")
-    if study.sha256 != m.get("study_sha256"):
-        raise ConfigError("RUN_DIR", str(out), "a run whose study.toml is the one it ran (it was edited since)")
+    m, study = results.read_run_dir(out)
     try:
         return_freed_memory()
         files, rows, extras = report.regenerate(out, study, m["scenarios"], m["schemes"], m["snapshots_requested"],
@@ -315,6 +308,28 @@ def cmd_report(args) -> int:
     store.write_manifest(out, m)
     if not args.quiet:
         print(report.kpis_markdown(rows, extras))
+    return 0
+
+
+def cmd_export(args) -> int:
+    from pathlib import Path
+
+    from . import results
+
+    try:  # before anything is read: pandas (and pyarrow for parquet), or one line naming the extra
+        results.check_extras(args.format)
+    except ImportError as exc:
+        raise ConfigError("--format", args.format, str(exc)) from None
+    run = results.open_run(args.run_dir)  # ConfigError (RUN_DIR) as `lmcsn report` for a bad run directory
+    out = Path(args.out) if args.out else Path(args.run_dir) / "export"
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", str(out), "a directory (this path is an existing file)")
+    try:
+        files = results.export(run, out, args.format)
+    except OSError as exc:
+        raise ConfigError("--out", str(out), f"a writable directory ({exc.strerror})") from None
+    if not args.quiet:
+        print(f"wrote {out}/: " + ", ".join(Path(f).name for f in files))
     return 0
 
 
@@ -360,7 +375,8 @@ def cmd_compare(args) -> int:
                 "snapshots_requested": n, "package_version": __version__, "versions": store.versions(),
                 "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False}
     store.write_manifest(out, manifest)
-    rows = compare.compare(cfg, forms, solvers, n, progress=runner.Progress(n, f"{cfg.scenario} compare", args.quiet))
+    rows = compare.compare(cfg, forms, solvers, n, progress=runner.Progress(n, f"{cfg.scenario} compare", args.quiet),
+                           verbose=args.verbose)
     store.atomic_write_text(out / "solvers.csv", compare.solvers_csv(rows))
     store.atomic_write_text(out / "solvers.md", compare.solvers_markdown(rows))
     store.atomic_write_text(out / "solvers.tex", compare.solvers_latex(rows))
@@ -504,6 +520,8 @@ def build_parser() -> argparse.ArgumentParser:
                    " LocalCluster of --workers processes)")
     r.add_argument("--connect-timeout", type=float, default=10.0, help="seconds to wait for the Dask scheduler"
                    " (default 10)")
+    r.add_argument("--verbose", action="store_true", help="let the solvers print their own output (banners,"
+                   " iteration logs) on stdout (default: off, hidden; also in the worker processes)")
     r.set_defaults(func=cmd_run)
 
     rp = _sub(sub, "report", "regenerate every table and figure of a run from its stored records",
@@ -513,6 +531,16 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--results", default=None, help="also write the results page (KPIs with 95 %% intervals across"
                     " seeds, solver table, trade-off figure) to this markdown file, e.g. docs/RESULTS.md (default: none)")
     rp.set_defaults(func=cmd_report)
+
+    ex = _sub(sub, "export", "write a run's tables (kpis, cells, ues, control_plane, decisions) as CSV or Parquet;"
+              " columns: docs/KPIS.md, \"Run tables\"",
+              ["lmcsn export runs/paper", "lmcsn export runs/paper --format parquet --out /tmp/paper_tables"])
+    ex.add_argument("run_dir", help="a run directory written by `lmcsn run`")
+    ex.add_argument("--format", choices=("csv", "parquet"), default="csv", help="csv, or parquet (optional extra"
+                    " lmcsn-opt[parquet]: pyarrow) (default csv)")
+    ex.add_argument("--out", default=None, help="directory of the tables, one file per table (default RUN_DIR/export)")
+    ex.add_argument("--quiet", action="store_true", help="no list of the files written on stdout (default: print it)")
+    ex.set_defaults(func=cmd_export)
 
     c = _sub(sub, "compare", "formulations x solvers on the same snapshots: solvers.csv/md/tex",
              ["lmcsn compare studies/paper.toml --snapshots 1", "lmcsn compare studies/paper.toml --solvers clarabel,highs"])
@@ -524,6 +552,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--snapshots", type=int, default=None, help="snapshots (default 3)")
     c.add_argument("--out", default=None, help="output directory (default runs/STUDY_NAME_compare)")
     c.add_argument("--quiet", action="store_true", help="no progress and no table on stdout (default: both)")
+    c.add_argument("--verbose", action="store_true", help="let the solvers print their own output (banners,"
+                   " iteration logs) on stdout (default: off, hidden)")
     c.set_defaults(func=cmd_compare)
 
     cb = _sub(sub, "calibrate", "TR 38.821 single-satellite calibration: coupling loss, SIR, SINR",

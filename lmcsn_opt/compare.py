@@ -32,7 +32,19 @@ def _row(cfg, form, solver, k, info: SolveInfo) -> dict:
             "solve_s": info.solve_s, "iterations": info.iterations}
 
 
-def compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int = 150, progress=None) -> list[dict]:
+def compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int = 150, progress=None,
+            verbose: bool | None = None) -> list[dict]:
+    """Rows of SOLVER_HEADER. ``verbose``: show the solvers' own output on stdout (True), hide it (False),
+    or leave the setting as it is (None: hidden unless LMCSN_SOLVER_VERBOSE=1; formulations.common)."""
+    import contextlib
+
+    from .formulations.common import verbose_solvers
+
+    with verbose_solvers(verbose) if verbose is not None else contextlib.nullcontext():
+        return _compare(cfg, formulations, solvers, n_snapshots, milp_cells, progress)
+
+
+def _compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int, progress) -> list[dict]:
     import dataclasses
 
     from .formulations import illumination as il

@@ -32,6 +32,13 @@ class SnapshotRecord:
     cell_capacity_bps: np.ndarray | None = None  # [cell] full-buffer throughput of the decision
     user_se_bps_per_hz: np.ndarray | None = None  # [cell * point] full-buffer UE throughput / W (float32)
     ue_count: np.ndarray | None = None  # [cell * point] UEs at each sample point (weights of the above)
+    # for the tables of lmcsn_opt.results (None in records written before them):
+    serving_sat: np.ndarray | None = None  # [cell] int32 satellite id lighting the cell in most slots (-1: unlit)
+    ue_data_mask: np.ndarray | None = None  # np.packbits([ue] has data) uint8, UEs in traffic.drop_ues order:
+    #                                         the UEs of ue_rate_bps and ue_served_bits are its set bits, in order
+    ue_served_bits: np.ndarray | None = None  # [ue with data] served bits over the snapshot (float32)
+
+    TABLE_FIELDS = ("serving_sat", "ue_data_mask", "ue_served_bits")  # read by lmcsn_opt.results only
 
 
 CP_KPI_IDS = ("access_success_probability", "access_capacity", "mobility_interruption_time", "handover_failure_rate")

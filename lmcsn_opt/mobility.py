@@ -350,6 +350,23 @@ class CpRecord:
     interruption_s: np.ndarray  # [successful handover] interruption times
     ho_exec_s: np.ndarray  # [successful handover] execution start (break with the source)
     access_latency_s: np.ndarray  # [successful initial access] latency
+    # every procedure of the snapshot, for the control_plane table of lmcsn_opt.results (None in records
+    # written before it): handovers (source lost, then the others), then initial accesses, each in the order
+    # of the arrays above (the successful ones line up with interruption_s / access_latency_s)
+    event_code: np.ndarray | None = None  # [event] uint8 index into EVENTS
+    event_cell: np.ndarray | None = None  # [event] int32 service cell
+    event_offset_s: np.ndarray | None = None  # [event] float32 start after the snapshot's start (nan: no procedure)
+
+    TABLE_FIELDS = ("event_code", "event_cell", "event_offset_s")  # read by lmcsn_opt.results only
+
+
+EVENTS = (("initial_access", "success"), ("initial_access", "ra_failed"), ("initial_access", "no_satellite"),
+          ("handover", "success"), ("handover", "ra_failed"), ("handover", "a4_not_met"),
+          ("handover", "source_lost"))
+"""(procedure, outcome) of CpRecord.event_code: ra_failed = random access not completed (collisions,
+backoff or the handover deadline); no_satellite = no serving satellite over the cell (no attempt made);
+a4_not_met = conditional handover not prepared (A4 never met on the target, no random access);
+source_lost = the source satellite gone with none to take over (no random access)."""
 
 
 def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState]:
@@ -412,6 +429,7 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
     ho_fail_a4 = np.zeros(nc)
     interruption = np.zeros(0)
     exec_s = np.zeros(0)
+    ev_code, ev_cell, ev_off = [], [], []  # per procedure, for CpRecord.event_*
     # --- handovers
     if state.serving_sat is not None:
         # a cell whose source is gone with no satellite to take over: every connected UE fails
@@ -420,6 +438,9 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
             c_lost = ues.cell[_connected_in(sess.s_ue, lost[sess_cell])]
             ho_tot += _count(c_lost, nc)
             ho_fail += _count(c_lost, nc)
+            ev_code.append(np.full(c_lost.size, 6))
+            ev_cell.append(c_lost)
+            ev_off.append(np.full(c_lost.size, np.nan))
         ho_cell = (serving != state.serving_sat) & (state.serving_sat >= 0) & (serving >= 0)
         ues_ho = _connected_in(sess.s_ue, ho_cell[sess_cell])
         if ues_ho.size:
@@ -462,6 +483,9 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
             ra_ok += _count(c[ok], nc)
             interruption = (res.done_s - start)[ok]
             exec_s = start[ok]
+            ev_code.append(np.where(ok, 3, np.where(prepared, 4, 5)))
+            ev_cell.append(c)
+            ev_off.append(start - t_k)
     # --- initial access of sessions arriving to idle UEs (first new session per idle UE)
     first = np.r_[True, s_ue[1:] != s_ue[:-1]] if s_ue.size else np.zeros(0, dtype=bool)
     idle = first & ~connected[s_ue] if s_ue.size else first
@@ -475,6 +499,14 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
         ra_att += _count(c, nc)
         ra_ok += _count(c[has_sat][res.success], nc)
         lat = res.latency_s[res.success]
+        code = np.full(c.size, 2)
+        code[has_sat] = np.where(res.success, 0, 1)
+        ev_code.append(code)
+        ev_cell.append(c)
+        ev_off.append(ia_t - t_k)
     rec = CpRecord(index=k, ra_attempts=ra_att, ra_success=ra_ok, ho_total=ho_tot, ho_failed=ho_fail, ho_failed_a4=ho_fail_a4,
-                   interruption_s=interruption, ho_exec_s=exec_s, access_latency_s=lat)
+                   interruption_s=interruption, ho_exec_s=exec_s, access_latency_s=lat,
+                   event_code=np.concatenate(ev_code or [np.zeros(0)]).astype(np.uint8),
+                   event_cell=np.concatenate(ev_cell or [np.zeros(0)]).astype(np.int32),
+                   event_offset_s=np.concatenate(ev_off or [np.zeros(0)]).astype(np.float32))
     return rec, CpState(serving_sat=serving, plan_prev=plan, sat_prev=sat_id.copy(), sessions=new_state_sess)

@@ -149,3 +149,441 @@ def write_results(path: Path, rows: list[dict], solve_rows: list[dict], command:
         fig_rel = None
     atomic_write_text(path, results_markdown(rows, solve_rows, command, fig_rel))
     return [str(path)] + ([str(path.parent / fig_rel)] if fig_rel else [])
+
+
+# --- a run's tables as pandas DataFrames: open_run and `lmcsn export` ---------------------------------
+#
+# open_run(RUN_DIR) reads a run directory (manifest.json, study.toml, records/) and gives its tables as
+# pandas DataFrames, built from the stored records on first access: kpis (kpis.csv), cells, ues,
+# control_plane and decisions (decisions.csv). Every column, its unit and what it holds: COLUMNS below and
+# docs/KPIS.md, "Run tables". Records written before a column existed give -1 (integers) or nan (floats)
+# in it. pandas is an optional extra (lmcsn-opt[results]); Parquet export also needs pyarrow
+# (lmcsn-opt[parquet]).
+
+TABLES = ("kpis", "cells", "ues", "control_plane", "decisions")
+PANDAS_HINT = "pip install 'lmcsn-opt[results]'"
+PARQUET_HINT = "pip install 'lmcsn-opt[parquet]'"
+PROCEDURES = ("initial_access", "handover")
+OUTCOMES = ("success", "ra_failed", "no_satellite", "a4_not_met", "source_lost")
+
+# (column, dtype, meaning) of the tables built from the records. dtype "category": categories are the values
+# present, sorted, unless FIXED_CATEGORIES names them.
+COLUMNS = {
+    "cells": (
+        ("scenario", "category", "scenario (a swept one: NAME__KEY=VALUE)"),
+        ("scheme", "category", "user-plane scheme"),
+        ("snapshot", "int32", "snapshot index"),
+        ("time_s", "float64", "snapshot start, s after the study's epoch"),
+        ("cell", "int32", "index of the target service cell (the run's cell order)"),
+        ("h3", "str", "H3 index of the cell (hex)"),
+        ("lat_deg", "float64", "cell centre latitude, deg"),
+        ("lon_deg", "float64", "cell centre longitude, deg"),
+        ("area_m2", "float64", "true H3 area of the cell, m^2"),
+        ("hotspot", "bool", "the cell is a traffic hotspot"),
+        ("n_asset", "int32", "satellites with SSB SNR above the threshold (N-asset coverage)"),
+        ("lit_share", "float64", "share of frame slots in which the cell is lit (service availability)"),
+        ("required_bps", "float64", "required bits / snapshot length, bit/s (inf under full buffer)"),
+        ("offered_bps", "float64", "served bits / snapshot length, bit/s"),
+        ("capacity_bps", "float64", "full-buffer throughput of the scheme's decision, bit/s"),
+        ("unmet_bps", "float64", "max(required - offered, 0), bit/s (nan under full buffer)"),
+        ("serving_sat", "int32", "satellite lighting the cell in most slots (-1: unlit, or not recorded)"),
+        ("serving_delay_s", "float64", "one-way delay to the satellite of the first lit slot, s (nan: unlit)"),
+        ("nearest_delay_s", "float64", "one-way delay to the highest-elevation satellite, s"),
+        ("hop_wait_slots", "float64", "mean wait for the cell's next lit slot, slots (nan: unlit)"),
+        ("ues_with_data", "int32", "UEs of the cell with data in the snapshot (-1: not recorded)"),
+    ),
+    "ues": (
+        ("scenario", "category", "scenario"),
+        ("scheme", "category", "user-plane scheme"),
+        ("snapshot", "int32", "snapshot index"),
+        ("time_s", "float64", "snapshot start, s after the study's epoch"),
+        ("ue", "int32", "UE index in the scenario's UE drop (traffic.drop_ues; -1: not recorded)"),
+        ("cell", "int32", "the UE's service cell (-1: not recorded)"),
+        ("lat_deg", "float64", "UE latitude, deg (nan: not recorded)"),
+        ("lon_deg", "float64", "UE longitude, deg (nan: not recorded)"),
+        ("rate_bps", "float32", "served bits / time with data, bit/s (user experienced data rate)"),
+        ("served_bits", "float32", "bits served to the UE in the snapshot (nan: not recorded)"),
+    ),
+    "control_plane": (
+        ("scenario", "category", "scenario"),
+        ("scheme", "category", "control-plane scheme"),
+        ("snapshot", "int32", "snapshot index"),
+        ("time_s", "float64", "snapshot start, s after the study's epoch"),
+        ("procedure", "category", "initial_access or handover"),
+        ("outcome", "category", "success, ra_failed, no_satellite, a4_not_met or source_lost"),
+        ("cell", "int32", "the UE's service cell (-1: not recorded)"),
+        ("start_s", "float64", "start of the procedure, s after the epoch (handover: execution; nan: none)"),
+        ("access_latency_s", "float64", "initial-access latency, s (successful initial accesses; else nan)"),
+        ("interruption_s", "float64", "mobility interruption time, s (successful handovers; else nan)"),
+    ),
+}
+FIXED_CATEGORIES = {"procedure": PROCEDURES, "outcome": OUTCOMES}
+
+
+def _pandas():
+    try:
+        import pandas as pd
+    except ImportError:
+        raise ImportError(f"pandas is not installed: {PANDAS_HINT}") from None
+    return pd
+
+
+def _read_csv(path, **kw):
+    """pandas.read_csv giving the exact float64 of every written repr: pandas 2's default parser may miss
+    the last bit (float_precision="round_trip"); pandas 3's default is exact (and the option deprecated)."""
+    pd = _pandas()
+    if int(pd.__version__.split(".")[0]) < 3:
+        kw["float_precision"] = "round_trip"
+    return pd.read_csv(path, **kw)
+
+
+def check_extras(fmt: str = "csv") -> None:
+    """ImportError naming the extra to install when pandas (any table) or pyarrow (``fmt`` parquet) is missing."""
+    _pandas()
+    if fmt == "parquet":
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise ImportError(f"pyarrow is not installed: {PARQUET_HINT} (or --format csv)") from None
+
+
+class _Labels:
+    """A piece of a category column: codes [row] into names (no string per row)."""
+
+    def __init__(self, codes, names):
+        self.codes, self.names = np.asarray(codes), tuple(names)
+
+
+def _repeat(name: str, n: int) -> _Labels:
+    return _Labels(np.zeros(n, dtype=np.int8), (name,))
+
+
+def _frame(name: str, cols: dict):
+    """DataFrame of table ``name`` from {column: [arrays, or _Labels of a category column]} in COLUMNS'
+    order and dtypes."""
+    pd = _pandas()
+    data = {}
+    for col, dtype, _ in COLUMNS[name]:
+        parts = cols.get(col, [])
+        if dtype == "category":
+            present = set()
+            for p in parts:
+                present.update(np.asarray(p.names, dtype=object)[np.unique(p.codes)].tolist())
+            cats = list(FIXED_CATEGORIES.get(col) or sorted(present))
+            at = {c: i for i, c in enumerate(cats)}
+            codes = [np.array([at.get(x, -1) for x in p.names], dtype=np.int32)[p.codes] for p in parts]
+            data[col] = pd.Categorical.from_codes(np.concatenate(codes) if codes else np.zeros(0, np.int32), cats)
+        elif dtype == "str":
+            data[col] = pd.array(np.concatenate(parts).tolist() if parts else [], dtype=pd.Series([""]).dtype)
+        else:
+            data[col] = (np.concatenate(parts) if parts else np.zeros(0)).astype(dtype)
+    return pd.DataFrame(data)
+
+
+def _restore(name: str, df):
+    """Dtypes of COLUMNS on a table read back from CSV."""
+    pd = _pandas()
+    if name not in COLUMNS:
+        return df
+    for col, dtype, _ in COLUMNS[name]:
+        if dtype == "category":
+            cats = FIXED_CATEGORIES.get(col)
+            v = df[col].astype(object).to_numpy()
+            df[col] = pd.Categorical(v, categories=list(cats) if cats else sorted(set(v.tolist())))
+    return df
+
+
+class RunTables:
+    """The tables of one run directory (from ``open_run``). kpis and decisions are kpis.csv and
+    decisions.csv; cells, ues and control_plane are built from the stored records on first access (one
+    row per scenario, scheme, snapshot and cell / UE with data / procedure). ``scenarios`` and ``schemes``
+    are those of the run (or of the selection given to open_run)."""
+
+    def __init__(self, path, manifest: dict, study, scenarios: list, schemes: list):
+        self.path, self.manifest, self.study = Path(path), manifest, study
+        self.scenarios, self.schemes = list(scenarios), list(schemes)
+        self.n_snapshots = dict(manifest["snapshots_requested"])
+        self._scenes: dict = {}
+        self._ues: dict = {}
+        self._tables: dict = {}
+
+    def __repr__(self) -> str:
+        return (f"RunTables({str(self.path)!r}: scenarios {self.scenarios}, schemes {self.schemes},"
+                f" snapshots {self.n_snapshots})")
+
+    # -- scenes, UEs and records
+    def cfg(self, scenario: str):
+        return self.study.scenario(scenario)
+
+    def scene(self, scenario: str):
+        """The scenario's scene (cells, hotspots, areas), rebuilt from the study."""
+        if scenario not in self._scenes:
+            from . import snapshot
+
+            self._scenes[scenario] = snapshot.build_scene(self.cfg(scenario))
+        return self._scenes[scenario]
+
+    def ue_drop(self, scenario: str):
+        """The scenario's UEs (traffic.drop_ues), rebuilt from the study."""
+        if scenario not in self._ues:
+            from . import traffic
+
+            self._ues[scenario] = traffic.drop_ues(self.scene(scenario))
+        return self._ues[scenario]
+
+    def control_plane_schemes(self, scenario: str) -> list:
+        return list(self.cfg(scenario).schemes.control_plane)
+
+    def records(self, scenario: str, scheme: str, cls=None) -> list:
+        """The stored records of one scenario and scheme, in snapshot order (kpi.SnapshotRecord for a
+        user-plane scheme, mobility.CpRecord for a control-plane one); ConfigError naming the first
+        missing or corrupt one."""
+        from . import mobility, store
+        from .config import ConfigError
+
+        if cls is None:
+            cls = mobility.CpRecord if scheme in self.control_plane_schemes(scenario) else kpi.SnapshotRecord
+        out = []
+        for k in range(self.n_snapshots[scenario]):
+            p = store.record_path(self.path, scenario, scheme, k)
+            rec, why = store.read_record(p, cls)
+            if rec is None:
+                raise ConfigError("RUN_DIR", str(self.path), f"a complete run store ({p}: {why}); rerun with"
+                                  " `lmcsn run ... --resume`")
+            out.append(rec)
+        return out
+
+    # -- tables
+    def tables(self) -> dict:
+        """{name: DataFrame} of every table, in TABLES' order."""
+        return {t: getattr(self, t) for t in TABLES}
+
+    def _csv(self, name: str):
+        if name not in self._tables:
+            self._tables[name] = _read_csv(self.path / f"{name}.csv")
+        return self._tables[name]
+
+    @property
+    def kpis(self):
+        """kpis.csv: one row per scenario, scheme and KPI (p5, p50, p95, mean, n, ci_low, ci_high, sweep keys)."""
+        return self._csv("kpis")
+
+    @property
+    def decisions(self):
+        """decisions.csv: how each snapshot's decision was made (solver, status, objective, bound, times)."""
+        return self._csv("decisions")
+
+    @property
+    def cells(self):
+        """One row per scenario, user-plane scheme, snapshot and target cell (COLUMNS["cells"])."""
+        if "cells" not in self._tables:
+            self._tables["cells"] = self._build_cells()
+        return self._tables["cells"]
+
+    @property
+    def ues(self):
+        """One row per scenario, user-plane scheme, snapshot and UE with data (COLUMNS["ues"])."""
+        if "ues" not in self._tables:
+            self._tables["ues"] = self._build_ues()
+        return self._tables["ues"]
+
+    @property
+    def control_plane(self):
+        """One row per scenario, control-plane scheme, snapshot and access or handover procedure
+        (COLUMNS["control_plane"])."""
+        if "control_plane" not in self._tables:
+            self._tables["control_plane"] = self._build_control_plane()
+        return self._tables["control_plane"]
+
+    def _build_cells(self):
+        cols: dict = {}
+
+        def add(**kw):
+            for k, v in kw.items():
+                cols.setdefault(k, []).append(v)
+
+        for scen in self.scenarios:
+            sc = self.scene(scen)
+            nc = sc.n_cells
+            hot = np.zeros(nc, dtype=bool)
+            hot[sc.hotspots] = True
+            h3 = np.asarray(sc.cells, dtype=object)
+            for sch in self.schemes:
+                for r in self.records(scen, sch, kpi.SnapshotRecord):
+                    req, off = np.asarray(r.cell_required_bps, float), np.asarray(r.cell_offered_bps, float)
+                    if r.ue_data_mask is not None:
+                        ids = _ue_ids(r)
+                        with_data = np.bincount(self.ue_drop(scen).cell[ids], minlength=nc)
+                    else:
+                        with_data = np.full(nc, -1)
+                    add(scenario=_repeat(scen, nc), scheme=_repeat(sch, nc),
+                        snapshot=np.full(nc, r.index), time_s=np.full(nc, r.time_s), cell=np.arange(nc), h3=h3,
+                        lat_deg=sc.cell_lat_deg, lon_deg=sc.cell_lon_deg, area_m2=sc.cell_area_m2, hotspot=hot,
+                        n_asset=r.n_asset, lit_share=r.lit_share, required_bps=req, offered_bps=off,
+                        capacity_bps=np.full(nc, np.nan) if r.cell_capacity_bps is None else r.cell_capacity_bps,
+                        unmet_bps=np.where(np.isinf(req), np.nan, kpi._unmet_bps(req, off)),
+                        serving_sat=np.full(nc, -1) if r.serving_sat is None else r.serving_sat,
+                        serving_delay_s=r.serving_delay_s, nearest_delay_s=r.nearest_delay_s,
+                        hop_wait_slots=r.hop_wait_slots, ues_with_data=with_data)
+        return _frame("cells", cols)
+
+    def _build_ues(self):
+        cols: dict = {}
+        for scen in self.scenarios:
+            for sch in self.schemes:
+                for r in self.records(scen, sch, kpi.SnapshotRecord):
+                    n = np.size(r.ue_rate_bps)
+                    if r.ue_data_mask is not None:
+                        u = self.ue_drop(scen)
+                        ids = _ue_ids(r)
+                        part = dict(ue=ids, cell=u.cell[ids], lat_deg=u.lat_deg[ids], lon_deg=u.lon_deg[ids])
+                    else:
+                        part = dict(ue=np.full(n, -1), cell=np.full(n, -1), lat_deg=np.full(n, np.nan),
+                                    lon_deg=np.full(n, np.nan))
+                    part.update(scenario=_repeat(scen, n), scheme=_repeat(sch, n),
+                                snapshot=np.full(n, r.index), time_s=np.full(n, r.time_s), rate_bps=r.ue_rate_bps,
+                                served_bits=(np.full(n, np.nan) if r.ue_served_bits is None else r.ue_served_bits))
+                    for k, v in part.items():
+                        cols.setdefault(k, []).append(v)
+        return _frame("ues", cols)
+
+    def _build_control_plane(self):
+        from . import mobility, orbits
+
+        cols: dict = {}
+        proc = np.array([PROCEDURES.index(p) for p, _ in mobility.EVENTS])
+        outc = np.array([OUTCOMES.index(o) for _, o in mobility.EVENTS])
+        ho_ok, ia_ok = mobility.EVENTS.index(("handover", "success")), mobility.EVENTS.index(("initial_access",
+                                                                                              "success"))
+        for scen in self.scenarios:
+            times = orbits.snapshot_times_s(self.cfg(scen))
+            for sch in self.control_plane_schemes(scen):
+                for r in self.records(scen, sch, mobility.CpRecord):
+                    t0 = float(times[r.index])
+                    if r.event_code is not None:
+                        code = np.asarray(r.event_code, dtype=np.int64)
+                        n = code.size
+                        start = t0 + np.asarray(r.event_offset_s, dtype=float)
+                        lat, intr = np.full(n, np.nan), np.full(n, np.nan)
+                        ho, ia = code == ho_ok, code == ia_ok
+                        if ho.sum() != np.size(r.interruption_s) or ia.sum() != np.size(r.access_latency_s):
+                            raise ValueError(f"{self.path}: {scen}/{sch}/{r.index:05d}.npz: events do not match"
+                                             " the successful procedures")
+                        intr[ho], start[ho], lat[ia] = r.interruption_s, r.ho_exec_s, r.access_latency_s
+                        p, o, cell = proc[code], outc[code], np.asarray(r.event_cell)
+                    else:  # written before the events: the successful procedures only, cells unknown
+                        nh, na = np.size(r.interruption_s), np.size(r.access_latency_s)
+                        n = nh + na
+                        p = np.r_[np.full(nh, 1), np.full(na, 0)]
+                        o = np.zeros(n, dtype=np.int64)
+                        cell = np.full(n, -1)
+                        start = np.r_[np.asarray(r.ho_exec_s, float), np.full(na, np.nan)]
+                        intr = np.r_[np.asarray(r.interruption_s, float), np.full(na, np.nan)]
+                        lat = np.r_[np.full(nh, np.nan), np.asarray(r.access_latency_s, float)]
+                    part = dict(scenario=_repeat(scen, n), scheme=_repeat(sch, n),
+                                snapshot=np.full(n, r.index), time_s=np.full(n, t0),
+                                procedure=_Labels(p, PROCEDURES), outcome=_Labels(o, OUTCOMES), cell=cell,
+                                start_s=start, access_latency_s=lat, interruption_s=intr)
+                    for k, v in part.items():
+                        cols.setdefault(k, []).append(v)
+        return _frame("control_plane", cols)
+
+
+def _ue_ids(rec) -> np.ndarray:
+    """UE indices (traffic.drop_ues order) of a record's UEs with data (its ue_data_mask's set bits)."""
+    ids = np.flatnonzero(np.unpackbits(np.asarray(rec.ue_data_mask, dtype=np.uint8)))
+    if ids.size != np.size(rec.ue_rate_bps):
+        raise ValueError(f"record {rec.index}: ue_data_mask has {ids.size} UEs with data, ue_rate_bps"
+                         f" {np.size(rec.ue_rate_bps)}")
+    return ids
+
+
+def read_run_dir(out: Path):
+    """(manifest, study) of a run directory written by `lmcsn run`, or ConfigError (key RUN_DIR): no
+    manifest.json or study.toml, an unreadable manifest, or a study.toml edited since the run."""
+    import json
+
+    from .config import ConfigError, load_study
+
+    mpath = out / "manifest.json"
+    if not mpath.exists() or not (out / "study.toml").exists():
+        raise ConfigError("RUN_DIR", str(out), "a run directory written by `lmcsn run` (manifest.json, study.toml)")
+    try:
+        m = json.loads(mpath.read_text())
+    except ValueError:
+        raise ConfigError("RUN_DIR", str(out), "a run directory with a readable manifest.json") from None
+    study = load_study(out / "study.toml")
+    if study.sha256 != m.get("study_sha256"):
+        raise ConfigError("RUN_DIR", str(out), "a run whose study.toml is the one it ran (it was edited since)")
+    return m, study
+
+
+def open_run(path, scenarios: list | None = None, schemes: list | None = None) -> RunTables:
+    """The tables of the run directory ``path`` (written by ``lmcsn run``) as pandas DataFrames:
+    ``.kpis``, ``.cells``, ``.ues``, ``.control_plane``, ``.decisions`` (see RunTables, COLUMNS and
+    docs/KPIS.md "Run tables"). ``scenarios`` / ``schemes``: only these of the run's (default all) in the
+    tables built from the records (kpis and decisions are the run's files as they are). ConfigError
+    (key RUN_DIR) for a directory that is not a complete run of its study.toml; ImportError naming the
+    extra when pandas is missing."""
+    import json
+
+    from .config import ConfigError, load_study
+
+    _pandas()
+    out = Path(path)
+    m, study = read_run_dir(out)
+    if not all(k in m for k in ("scenarios", "schemes", "snapshots_requested")):
+        raise ConfigError("RUN_DIR", str(out), "a run directory whose manifest.json names its scenarios, schemes and"
+                          " snapshots (the run did not start)")
+    for f in ("kpis.csv", "decisions.csv"):
+        if not (out / f).exists():
+            raise ConfigError("RUN_DIR", str(out), f"a complete run (no {f}: finish it with `lmcsn run ... --resume`"
+                              " or regenerate it with `lmcsn report RUN_DIR`)")
+    for key, given, have in (("scenarios", scenarios, m["scenarios"]), ("schemes", schemes, m["schemes"])):
+        for x in given or []:
+            if x not in have:
+                raise ConfigError(key, x, "one of the run's: " + ", ".join(have))
+    return RunTables(out, m, study, scenarios or m["scenarios"], schemes or m["schemes"])
+
+
+def export(run: RunTables, out, fmt: str = "csv") -> list[str]:
+    """Every table of ``run`` as OUT/NAME.csv or OUT/NAME.parquet (pyarrow), each written atomically
+    (all built before the first is written); returns the paths written."""
+    import io
+
+    from .store import atomic_write_bytes
+
+    if fmt not in ("csv", "parquet"):
+        raise ValueError(f"format {fmt!r}: csv or parquet")
+    check_extras(fmt)
+    out = Path(out)
+    tables = run.tables()  # every table first: a run store that fails to read writes nothing
+    written = []
+    for name, df in tables.items():
+        if fmt == "csv":
+            data = df.to_csv(index=False, lineterminator="\n").encode("utf-8")
+        else:
+            buf = io.BytesIO()
+            df.to_parquet(buf, index=False, engine="pyarrow")
+            data = buf.getvalue()
+        p = out / f"{name}.{fmt}"
+        atomic_write_bytes(p, data)
+        written.append(str(p))
+    return written
+
+
+def read_export(path, fmt: str = "csv") -> dict:
+    """{name: DataFrame} of the tables written by ``export`` (or ``lmcsn export``) in directory ``path``,
+    with the dtypes of open_run's (categories, integers, float32, bool, H3 strings)."""
+    pd = _pandas()
+    path = Path(path)
+    out = {}
+    for name in TABLES:
+        p = path / f"{name}.{fmt}"
+        if fmt == "parquet":
+            check_extras("parquet")
+            out[name] = pd.read_parquet(p, engine="pyarrow")
+            continue
+        dtypes = {c: (str if d == "str" else d) for c, d, _ in COLUMNS.get(name, ()) if d != "category"}
+        out[name] = _restore(name, _read_csv(p, dtype=dtypes or None))
+    return out

@@ -55,8 +55,26 @@ class Progress:
         sys.stderr.flush()
 
 
+def serving_satellite(snap, serve_link: np.ndarray) -> np.ndarray:
+    """[cell] int32 id of the satellite lighting each cell in most slots of the frame (ties: the lowest
+    id; -1: never lit). serve_link [slot, cell]: link lighting the cell, -1 unlit."""
+    nc = serve_link.shape[1]
+    out = np.full(nc, -1, dtype=np.int32)
+    f, c = np.nonzero(serve_link >= 0)
+    if c.size == 0:
+        return out
+    sat = snap.link_sat[serve_link[f, c]].astype(np.int64)
+    m = int(sat.max()) + 1
+    key, cnt = np.unique(c.astype(np.int64) * m + sat, return_counts=True)
+    kc, ks = key // m, key % m
+    order = np.lexsort((ks, -cnt, kc))  # by cell, most slots first, then the lowest id
+    first = order[np.r_[True, kc[order][1:] != kc[order][:-1]]]
+    out[kc[first]] = ks[first]
+    return out
+
+
 def record_of(snap, res: evaluate.EvalResult) -> kpi.SnapshotRecord:
-    """Keep what the KPIs need (target cells and their UEs)."""
+    """Keep what the KPIs and the run's tables (lmcsn_opt.results) need (target cells and their UEs)."""
     nc = snap.scene.n_cells
     lit = res.serve_link >= 0
     # serving delay: the link lighting the cell in its first lit slot
@@ -79,7 +97,8 @@ def record_of(snap, res: evaluate.EvalResult) -> kpi.SnapshotRecord:
         ue_rate_bps=rate, delivered_bits=float(res.served_bits.sum()), energy_j=res.energy_j,
         serving_delay_s=d_serv, nearest_delay_s=d_near, hop_wait_slots=kpi.hop_wait_slots(lit),
         cell_capacity_bps=res.cell_capacity_bps, user_se_bps_per_hz=res.user_se_bps_per_hz.astype(np.float32).ravel(),
-        ue_count=res.ue_count.ravel(),
+        ue_count=res.ue_count.ravel(), serving_sat=serving_satellite(snap, res.serve_link),
+        ue_data_mask=np.packbits(has), ue_served_bits=res.served_bits[has].astype(np.float32),
     )
 
 
@@ -381,7 +400,7 @@ def _load_records(store, out_dir, scenario, scheme_name, cls, n):
     recs, extras = [], []
     for k in range(n):
         p = store.record_path(out_dir, scenario, scheme_name, k)
-        rec, extra = store.read_record(p, cls)
+        rec, extra = store.read_record(p, cls, skip=cls.TABLE_FIELDS)  # the KPIs' fields only (memcheck's report)
         if rec is None:
             raise FileNotFoundError(f"{p}: {extra}")
         recs.append(rec)
@@ -391,7 +410,8 @@ def _load_records(store, out_dir, scenario, scheme_name, cls, n):
 
 def load_results(out_dir, study, scenarios: list, scheme_names: list, n_snapshots: dict) -> list:
     """ScenarioResults rebuilt from the run store (records only; the scene is rebuilt from the study).
-    Raises FileNotFoundError naming the first missing or corrupt record."""
+    Raises FileNotFoundError naming the first missing or corrupt record. The records' fields that only
+    the tables of lmcsn_opt.results read (TABLE_FIELDS) are left None."""
     from . import store
 
     results = []

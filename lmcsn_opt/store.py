@@ -62,6 +62,8 @@ def versions() -> dict[str, str]:
 # --- per-snapshot records and chain checkpoints ----------------------------------------------
 
 RECORD_SCHEMA = 2  # 2: full-buffer capacity and user spectral efficiency per record
+# Fields with a default (None) may be absent: a record written before the field existed still reads, with
+# the default (e.g. SnapshotRecord.serving_sat, CpRecord.event_code: the tables of lmcsn_opt.results).
 
 
 def record_path(out_dir: str | Path, scenario: str, scheme: str, index: int) -> Path:
@@ -78,7 +80,10 @@ def write_record(path: str | Path, rec, extra: dict | None = None) -> None:
 
     arrays = {"__schema__": np.array(RECORD_SCHEMA), "__type__": np.array(type(rec).__name__)}
     for f in dataclasses.fields(rec):
-        arrays[f.name] = np.asarray(getattr(rec, f.name))
+        v = getattr(rec, f.name)
+        if v is None and f.default is None:  # an optional field not filled: absent, read back as None
+            continue
+        arrays[f.name] = np.asarray(v)
     if extra:
         arrays["__extra__"] = np.array(json.dumps(extra, default=float))
     buf = io.BytesIO()
@@ -86,8 +91,9 @@ def write_record(path: str | Path, rec, extra: dict | None = None) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def read_record(path: str | Path, cls):
-    """(record, extra dict) or (None, reason) for a missing, truncated or corrupt file."""
+def read_record(path: str | Path, cls, skip: tuple = ()):
+    """(record, extra dict) or (None, reason) for a missing, truncated or corrupt file. ``skip``: optional
+    fields (default None) left at None, not read (e.g. what only the tables of lmcsn_opt.results use)."""
     import dataclasses
     import zipfile
 
@@ -106,6 +112,8 @@ def read_record(path: str | Path, cls):
                 return None, "wrong schema"
             kw = {}
             for f in dataclasses.fields(cls):
+                if f.default is None and (f.name in skip or f.name not in z.files):
+                    continue  # optional and absent (written before the field existed, or None), or skipped
                 a = z[f.name]
                 kw[f.name] = a.item() if a.ndim == 0 and f.name in ("index", "time_s", "delivered_bits",
                                                                      "energy_j") else a

@@ -226,14 +226,15 @@ def test_kpis_tex_compiles_as_a_table_in_a_paper(reference, tmp_path):
     import shutil
 
     shutil.copy(reference / "kpis.tex", tmp_path / "kpis.tex")
+    # kpis.tex holds its own `table` floats (one per scenario, captioned): \input in the body of an article
     (tmp_path / "paper.tex").write_text("\\documentclass{article}\n\\usepackage{booktabs}\n\\begin{document}\n"
-                                        "\\begin{table*}\\centering\\small\n\\input{kpis.tex}\n\\caption{KPIs}\n"
-                                        "\\end{table*}\n\\end{document}\n")
+                                        "\\input{kpis.tex}\n\\end{document}\n")
     r = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "paper.tex"], cwd=tmp_path,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout[-2000:]
     assert (tmp_path / "paper.pdf").stat().st_size > 1000
     assert "Undefined control sequence" not in r.stdout and "Missing" not in r.stdout
+    assert "Overfull \\hbox" not in (tmp_path / "paper.log").read_text()  # every table fits \textwidth
 
 
 def test_resume_of_a_complete_run_with_workers_recomputes_nothing(reference, tmp_path):
