@@ -222,12 +222,14 @@ def feasible(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
 
 def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_rounds: int = 8, tolerance: float = 1e-3,
               coupling_floor: float = 0.02, time_limit_s: float = 300.0, x0: np.ndarray | None = None,
-              tie_break: float = 0.0) -> ScaResult:
+              tie_break: float = 0.0, retry_solver: str | None = None) -> ScaResult:
     """MM rounds from x0 (default: start_point) until a round raises the geometric-mean service by less
     than ``tolerance``, or max_rounds. A round's point is accepted only if it raises Phi (evaluated
     exactly, after ``feasible``); a round ending "optimal_inaccurate" with a point is accepted on that
     test too (status "optimal; N rounds optimal_inaccurate, verified"); any other status ends the loop
-    with the last accepted point (none accepted: x None, the caller falls back)."""
+    with the last accepted point (none accepted: x None, the caller falls back). With ``retry_solver``, a
+    first round that ``solver`` cannot solve is solved again by it (the same surrogate; its point passes
+    the same test), before falling back."""
     t0 = time.perf_counter()
     strong, weak = split_coupling(inst, coupling_floor)
     compile_s = time.perf_counter() - t0
@@ -235,6 +237,7 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
     x, phi = start, pf_value(inst, start, tie_break)
     phi_start = phi
     hist, solve_s, iters, status, stop, rounds, accepted, inexact = [], 0.0, 0, "optimal", "max_rounds", 0, 0, 0
+    retried = ""
     W = max(inst.weight.sum(), 1e-300)
     for _ in range(max_rounds):
         t1 = time.perf_counter()
@@ -246,6 +249,15 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
         solve_s += out.solve_s
         iters += out.iterations
         usable = out.status == "optimal" or (out.status == "optimal_inaccurate" and xv.value is not None)
+        if not usable and accepted == 0 and retry_solver and retry_solver != solver \
+                and retry_solver in installed_solvers():
+            first = out.status
+            out = solve(prob, retry_solver, time_limit_s, settings=SOLVER_SETTINGS)
+            compile_s += out.compile_s
+            solve_s += out.solve_s
+            iters += out.iterations
+            usable = out.status == "optimal" or (out.status == "optimal_inaccurate" and xv.value is not None)
+            retried = f"{solver} {first.split(':')[0]}, retried with {retry_solver}: "
         if not usable or xv.value is None:
             status, stop = out.status, "solver"
             break
@@ -266,6 +278,7 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
             break
     if inexact and status == "optimal":
         status = f"optimal; {inexact} rounds optimal_inaccurate, verified"
+    status = retried + status
     if accepted == 0 and stop == "solver":
         return ScaResult(None, phi, phi_start, rounds, hist, status, stop, compile_s, solve_s, iters)
     return ScaResult(x, phi, phi_start, rounds, hist, status, stop, compile_s, solve_s, iters)
@@ -369,6 +382,9 @@ class ScaOptions:
                                " cores, docs/MODEL.md).", "s", lo=0.0, lo_open=True)
     fallback: str = _opt("round_robin", "Baseline used when the first round fails or the solver is not installed.",
                          choices=("round_robin", "greedy"))
+    retry_solver: str = _opt("scs", "Solver that retries a first round the main solver cannot solve (the same surrogate;"
+                             " its point must raise Phi like any round's) before the fallback; none: no retry.",
+                             choices=("scs", "clarabel", "none"))
     tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
                             " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
                             " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
@@ -396,7 +412,8 @@ class IlluminationScaPF:
         inst, links = sinr_instance(snap, self.cfg)
         build_s = time.perf_counter() - t0
         res = solve_sca(inst, K=o.slot_types, solver=o.solver, max_rounds=o.max_rounds, tolerance=o.tolerance,
-                        coupling_floor=o.coupling_floor, time_limit_s=o.time_limit_s, tie_break=o.tie_break)
+                        coupling_floor=o.coupling_floor, time_limit_s=o.time_limit_s, tie_break=o.tie_break,
+                        retry_solver=None if o.retry_solver == "none" else o.retry_solver)
         info = SolveInfo(solver=o.solver, status=res.status, compile_s=res.compile_s + build_s, solve_s=res.solve_s,
                          iterations=res.iterations, rounds=res.rounds, stop=res.stop)
         if res.x is None:

@@ -146,3 +146,27 @@ def test_a_failed_first_round_returns_no_point(monkeypatch):
                                                                                0.0, 0.0, 0.0, 0))
     res = sca.solve_sca(random_instance(1), K=3)
     assert res.x is None and res.status == "solver_error: x" and res.rounds == 1
+
+
+def test_a_failed_first_round_is_retried_with_the_retry_solver(monkeypatch):
+    """Clarabel failing the first round: SCS solves the same surrogate (a real solve), and its point is
+    accepted only because it raises Phi; later rounds stay with Clarabel."""
+    inst = random_instance(6)
+    real = sca.solve
+    used = []
+
+    def clarabel_fails_once(p, s, t, **kw):
+        used.append(s)
+        if s == "clarabel" and len(used) == 1:
+            return common.SolveOutcome("solver_error: Solver 'CLARABEL' failed", None, np.nan, 0.0, 0.0, 0.0, 0)
+        return real(p, s, t, **kw)
+
+    monkeypatch.setattr(sca, "solve", clarabel_fails_once)
+    res = sca.solve_sca(inst, K=3, max_rounds=3, tolerance=0.0, retry_solver="scs")
+    assert used[:2] == ["clarabel", "scs"] and set(used[2:]) <= {"clarabel"}
+    assert res.x is not None and res.phi > res.phi_start
+    assert res.status.startswith("clarabel solver_error, retried with scs: ")
+    # without a retry solver the same failure falls back
+    used.clear()
+    res = sca.solve_sca(inst, K=3, max_rounds=3, tolerance=0.0, retry_solver=None)
+    assert res.x is None and used == ["clarabel"]
