@@ -132,15 +132,10 @@ def _tex(s: str) -> str:
 
 TEX_WIDTH_PT = {"table": 345.0, "table*": 469.0}
 TEX_LABELS = {  # short row labels for print (KPI_LABELS otherwise); FB: full buffer (said in the caption)
-    "n_asset_coverage": "N-asset coverage", "area_traffic_capacity": "Area traffic cap. (FB)",
-    "served_traffic_density": "Served traffic density", "spectral_efficiency": "Spectral eff. (FB)",
-    "user_spectral_efficiency": "User spectral eff. (FB)", "service_availability": "Service availability",
-    "peak_data_rate": "Peak data rate", "user_experienced_data_rate": "User exp. data rate",
+    "area_traffic_capacity": "Area traffic cap. (FB)", "spectral_efficiency": "Spectral eff. (FB)",
+    "user_spectral_efficiency": "User spectral eff. (FB)", "user_experienced_data_rate": "User exp. data rate",
     "unmet_capacity": "Unmet cap. per cell", "unmet_capacity_total": "Unmet cap., total",
-    "energy_efficiency": "Energy efficiency", "user_plane_latency": "User-plane latency",
-    "control_plane_latency": "Control-plane latency", "access_success_probability": "Access success prob.",
-    "access_capacity": "Access capacity", "mobility_interruption_time": "Mobility interruption",
-    "handover_failure_rate": "Handover failure rate",
+    "access_success_probability": "Access success prob.", "mobility_interruption_time": "Mobility interruption",
 }
 TEX_UNITS = {"UEs/cell/snapshot": "UEs/cell/snap."}
 _STAT_TEX = {"p5": r"5\%", "p50": r"50\%", "p95": r"95\%", "mean": "mean"}
