@@ -359,6 +359,13 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
             if p.is_alive():
                 p.terminate()
                 p.join()
+        while True:  # slots announced after the last message read (a stop mid-snapshot): unlink those too
+            try:
+                kind, _, payload = status.get(timeout=0.05)
+            except (queue.Empty, OSError, EOFError, ValueError):
+                break
+            if kind == "slot":
+                slot_names.add(payload)
         _unlink(slot_names)  # left behind by a failed or terminated producer (a finished one unlinked them)
     results.append({"scenario": members[0], "chain": ",".join(members) + "/snapshots", "start": min(starts.values()),
                     "recomputed": [], "timings": prod})
