@@ -24,11 +24,33 @@ def _bench():
 BENCH = _bench()
 
 
+_MEASURED: dict = {}
+
+
+def _measure(tmp_path, name, workers, snapshots) -> dict:
+    """One real run's estimate and measured peak, kept for the other tests of this module."""
+    key = (name, workers, snapshots)
+    if key not in _MEASURED:
+        _MEASURED[key] = BENCH.measure(BENCH.CASES[name][1], workers, snapshots, tmp_path, name)
+    return _MEASURED[key]
+
+
 @pytest.mark.parametrize("name,workers,snapshots", [("small", 1, 2), ("ues", 1, 2), ("sats", 1, 2), ("sats", 2, 4)])
 def test_estimate_within_factor_1_5_of_measured_peak(tmp_path, name, workers, snapshots):
-    r = BENCH.measure(BENCH.CASES[name][1], workers, snapshots, tmp_path, name)
+    r = _measure(tmp_path, name, workers, snapshots)
     ratio = r["estimate"] / r["measured"]
     assert 1 / 1.5 <= ratio <= 1.5, (name, workers, r["estimate"], r["measured"])
+
+
+@pytest.mark.parametrize("name", ["ues", "sats"])
+def test_estimate_tracks_what_a_bigger_study_adds(tmp_path, name):
+    """The part that grows with the study, not the fixed base: from the small study (4 x 4 deg, 100 UEs per
+    cell) to the 10 x 10 deg ones with 2000 UEs per cell or 120 x 60 satellites, the estimate's increase is
+    within 1.5x of the measured increase (a constant estimate, or one blind to the key, fails here)."""
+    small, big = _measure(tmp_path, "small", 1, 2), _measure(tmp_path, name, 1, 2)
+    grown_est, grown_meas = big["estimate"] - small["estimate"], big["measured"] - small["measured"]
+    assert grown_meas > 0.05e9, (name, grown_meas)  # the bigger study really takes more
+    assert 1 / 1.5 <= grown_est / grown_meas <= 1.5, (name, grown_est, grown_meas)
 
 
 def test_the_three_sizes_are_driven_by_different_keys():
