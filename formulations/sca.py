@@ -154,6 +154,46 @@ def geo_mean(inst: SinrInstance, phi: float) -> float:
     return float(np.exp(phi / max(inst.weight.sum(), 1e-300)))
 
 
+def fair_value(inst: SinrInstance, x: np.ndarray, alpha: float = 1.0, tie_break: float = 0.0) -> float:
+    """The alpha-fair objective over UEs (Mo and Walrand, IEEE/ACM ToN 2000): a cell's w_c UEs share its service
+    s_c, so sum over UEs of U(s_c / w_c) = sum_c w_c^alpha s_c^(1 - alpha) / (1 - alpha) up to a constant; with
+    the demand cap min(d_c, s_c) and ``tie_break`` delta's term delta w_c^alpha s_c^(1 - alpha) / (1 - alpha) for
+    the cells with a finite demand. alpha = 1 is proportional fairness, pf_value (Phi); alpha = 0 the sum of the
+    (capped) service."""
+    if alpha >= 1.0:
+        return pf_value(inst, x, tie_break)
+    p = 1.0 - alpha
+    served = served_mbit(inst, x)
+    s = np.minimum(served, inst.demand_mbit)
+    on = inst.weight > 0
+    val = float((inst.weight[on] ** alpha * s[on] ** p).sum())
+    if tie_break > 0:
+        fin = on & np.isfinite(inst.demand_mbit)
+        val += tie_break * float((inst.weight[fin] ** alpha * served[fin] ** p).sum())
+    return val / p
+
+
+def fair_mean(inst: SinrInstance, value: float, alpha: float = 1.0) -> float:
+    """The objective as a rate, Mbit per snapshot: alpha = 1, the weighted geometric-mean service of the cells
+    (geo_mean); alpha < 1, the equally-distributed equivalent service per UE u, sum_c w_c U(u) = value."""
+    if alpha >= 1.0:
+        return geo_mean(inst, value)
+    return float(max(value * (1.0 - alpha), 0.0) / max(inst.weight.sum(), 1e-300)) ** (1.0 / (1.0 - alpha))
+
+
+def fair_weights(inst: SinrInstance, x0: np.ndarray, alpha: float, tie_break: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(weight [C], tie ratio [C]) of the PF surrogate that minorises the alpha-fair objective at x0 (alpha < 1):
+    s^(1 - alpha) = exp((1 - alpha) log s) >= s0^(1 - alpha) (1 + (1 - alpha)(L - log s0)) for any lower bound L of
+    log s (tangent of the convex exp), so up to constants and the factor 1 - alpha the surrogate is the PF one with
+    the weights w_c^alpha min(d_c, s0_c)^(1 - alpha); its tie-break term carries w_c^alpha s0_c^(1 - alpha), i.e.
+    the ratio (s0_c / min(d_c, s0_c))^(1 - alpha) to those weights."""
+    p = 1.0 - alpha
+    s0 = np.maximum(served_mbit(inst, x0), 1e-12)
+    cap = np.minimum(s0, inst.demand_mbit)
+    w = np.where(inst.weight > 0, inst.weight ** alpha * cap ** p, 0.0)
+    return w, (s0 / cap) ** p
+
+
 def start_point(inst: SinrInstance, K: int, eps: float = 0.02) -> np.ndarray:
     """Round robin's pattern as shares: 1 - eps in the cell's colour phase, eps elsewhere, scaled into the
     beam budget of every satellite in every type."""
@@ -166,7 +206,7 @@ def start_point(inst: SinrInstance, K: int, eps: float = 0.02) -> np.ndarray:
     return feasible(inst, x)
 
 
-def best_start(inst: SinrInstance, K: int, tie_break: float = 0.0) -> np.ndarray:
+def best_start(inst: SinrInstance, K: int, tie_break: float = 0.0, alpha: float = 1.0) -> np.ndarray:
     """Start of an association-aware instance: round robin's pattern (start_point) on the association's
     links, or on each cell's highest-SNR candidate, whichever has the higher Phi (MM is a local method: from
     the association's pattern a cell moves to another satellite only through shares of both)."""
@@ -178,7 +218,7 @@ def best_start(inst: SinrInstance, K: int, tie_break: float = 0.0) -> np.ndarray
     best = np.zeros(inst.n, dtype=bool)
     best[order[np.r_[True, g[order][1:] != g[order][:-1]]]] = True
     x_b = start_point(dataclasses.replace(inst, primary=best), K)
-    return x_b if pf_value(inst, x_b, tie_break) > pf_value(inst, x_a, tie_break) else x_a
+    return x_b if fair_value(inst, x_b, alpha, tie_break) > fair_value(inst, x_a, alpha, tie_break) else x_a
 
 
 def split_coupling(inst: SinrInstance, coupling_floor: float) -> tuple[sp.csr_matrix, sp.csr_matrix]:
@@ -193,12 +233,15 @@ def split_coupling(inst: SinrInstance, coupling_floor: float) -> tuple[sp.csr_ma
 
 
 def surrogate(inst: SinrInstance, x0: np.ndarray, strong: sp.csr_matrix, weak: sp.csr_matrix, floor: float = 1e-9,
-              jensen_floor: float = 1e-4, tie_break: float = 0.0):
+              jensen_floor: float = 1e-4, tie_break: float = 0.0, weight: np.ndarray | None = None,
+              tie_ratio: np.ndarray | None = None):
     """The MM surrogate at x0 (module docstring) as a cvxpy problem; returns (problem, x variable, offset, scale):
     the program's objective is scale * (bound - sum offset), offset [n] being the constants of each cell's
     bound left out of it and scale = 1 / mean weight (conditioning). With ``tie_break`` = delta > 0 and
     demand caps, the objective is that of Phi_delta = sum_c w_c [min(log d_c, log s_c) + delta log s_c]
-    (module docstring of ScaOptions.tie_break).
+    (module docstring of ScaOptions.tie_break). ``weight`` [C] replaces the cells' PF weights (the UEs) in the
+    objective, and ``tie_ratio`` [C] scales each cell's tie-break term (fair_weights: the alpha-fair surrogate);
+    the cells without UEs stay dark whatever the weights.
 
     Built with constants each round: as a DPP problem with the four [n, K] parameter arrays, cvxpy's
     parameter tensor exhausted 24 GB on the reference snapshot (2349 cells), while a build with constants
@@ -217,8 +260,9 @@ def surrogate(inst: SinrInstance, x0: np.ndarray, strong: sp.csr_matrix, weak: s
     vj /= inst.per_cell(vj.sum(axis=1))[g][:, None]
     on_c = inst.weight > 0
     on = on_c[g]
-    scale = 1.0 / max(float(inst.weight[on_c].mean()) if on_c.any() else 1.0, 1e-300)  # objective ~ 1 per cell
-    v = vj * inst.weight[g][:, None]
+    w = inst.weight if weight is None else np.asarray(weight, dtype=float)
+    scale = 1.0 / max(float(w[on_c].mean()) if on_c.any() else 1.0, 1e-300)  # objective ~ 1 per cell
+    v = vj * w[g][:, None]
     offset = inst.per_cell((v * (np.log(inst.mbit_per_se / K) - np.log(vj))).sum(axis=1))
     # cells without weight (no UEs, no demand) stay dark: their beams would only interfere
     x = cp.Variable((n, K), bounds=[np.zeros((n, K)), np.repeat(on[:, None], K, axis=1).astype(float)], name="x")
@@ -247,9 +291,10 @@ def surrogate(inst: SinrInstance, x0: np.ndarray, strong: sp.csr_matrix, weak: s
     d = inst.demand_mbit[on_c]
     fin = np.isfinite(d)
     if fin.any():  # min(w log d, bound): a cell's PF term stops growing at its demand
-        cap = np.where(fin, inst.weight[on_c] * np.log(np.where(fin, d, 1.0)) - offset[on_c], np.inf)
+        cap = np.where(fin, w[on_c] * np.log(np.where(fin, d, 1.0)) - offset[on_c], np.inf)
         capped = cp.minimum(per_cell, np.where(fin, cap * scale, 1e12))
-        per_cell = capped + tie_break * cp.multiply(fin.astype(float), per_cell) if tie_break > 0 else capped
+        tie = fin.astype(float) if tie_ratio is None else fin * np.asarray(tie_ratio, dtype=float)[on_c]
+        per_cell = capped + tie_break * cp.multiply(tie, per_cell) if tie_break > 0 else capped
     prob = cp.Problem(cp.Maximize(cp.sum(per_cell)), cons)
     return prob, x, offset, scale
 
@@ -257,8 +302,8 @@ def surrogate(inst: SinrInstance, x0: np.ndarray, strong: sp.csr_matrix, weak: s
 @dataclass
 class ScaResult:
     x: np.ndarray | None  # [n, K] shares of the last accepted round (None: the first solve failed)
-    phi: float  # Phi at x
-    phi_start: float  # Phi at the start point
+    phi: float  # Phi at x (alpha < 1: the alpha-fair objective, fair_value)
+    phi_start: float  # the same at the start point
     rounds: int  # surrogate solves
     history: list  # Phi after every round
     status: str  # "optimal" or the failing round's status
@@ -283,26 +328,30 @@ def feasible(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
 
 def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_rounds: int = 8, tolerance: float = 1e-3,
               coupling_floor: float = 0.02, time_limit_s: float = 300.0, x0: np.ndarray | None = None,
-              tie_break: float = 0.0, retry_solver: str | None = None) -> ScaResult:
+              tie_break: float = 0.0, retry_solver: str | None = None, alpha: float = 1.0) -> ScaResult:
     """MM rounds from x0 (default: best_start, which is start_point with one link per cell) until a round raises the geometric-mean service by less
     than ``tolerance``, or max_rounds. A round's point is accepted only if it raises Phi (evaluated
     exactly, after ``feasible``); a round ending "optimal_inaccurate" with a point is accepted on that
     test too (status "optimal; N rounds optimal_inaccurate, verified"); any other status ends the loop
     with the last accepted point (none accepted: x None, the caller falls back). With ``retry_solver``, a
     first round that ``solver`` cannot solve is solved again by it (the same surrogate; its point passes
-    the same test), before falling back."""
+    the same test), before falling back. ``alpha`` < 1 maximises the alpha-fair objective (fair_value) instead of
+    Phi: each round is the PF surrogate with the weights of fair_weights at the current point, a minoriser of the
+    alpha-fair objective, so the same ascent and acceptance rules hold with fair_value in place of Phi."""
     t0 = time.perf_counter()
     strong, weak = split_coupling(inst, coupling_floor)
     compile_s = time.perf_counter() - t0
-    start = best_start(inst, K, tie_break) if x0 is None else np.asarray(x0, dtype=float)
-    x, phi = start, pf_value(inst, start, tie_break)
+    start = best_start(inst, K, tie_break, alpha) if x0 is None else np.asarray(x0, dtype=float)
+    x, phi = start, fair_value(inst, start, alpha, tie_break)
     phi_start = phi
     hist, solve_s, iters, status, stop, rounds, accepted, inexact = [], 0.0, 0, "optimal", "max_rounds", 0, 0, 0
     retried = ""
     W = max(inst.weight.sum(), 1e-300)
     for _ in range(max_rounds):
         t1 = time.perf_counter()
-        prob, xv, _, _ = surrogate(inst, np.maximum(x, 1e-6), strong, weak, tie_break=tie_break)
+        xs = np.maximum(x, 1e-6)
+        w_r, ratio = (None, None) if alpha >= 1.0 else fair_weights(inst, xs, alpha, tie_break)
+        prob, xv, _, _ = surrogate(inst, xs, strong, weak, tie_break=tie_break, weight=w_r, tie_ratio=ratio)
         compile_s += time.perf_counter() - t1
         out = solve(prob, solver, time_limit_s, settings=SOLVER_SETTINGS)
         rounds += 1
@@ -323,14 +372,17 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
             status, stop = out.status, "solver"
             break
         xn = feasible(inst, xv.value)
-        pn = pf_value(inst, xn, tie_break)
+        pn = fair_value(inst, xn, alpha, tie_break)
         if out.status != "optimal":
             if not pn > phi:
                 status, stop = out.status, "solver"
                 break
             inexact += 1
         hist.append(pn)
-        gain = (pn - phi) / W  # log of the geometric-mean ratio
+        if alpha >= 1.0:
+            gain = (pn - phi) / W  # log of the geometric-mean ratio
+        else:  # log of the ratio of the equally-distributed equivalent service
+            gain = np.log(max(pn, 1e-300) / max(phi, 1e-300)) / (1.0 - alpha)
         if pn >= phi:
             x, phi = xn, pn
             accepted += 1
@@ -489,6 +541,9 @@ class ScaOptions:
                            " heuristics' links); k > 1: up to k of the cell's candidate links on target satellites, the"
                            " association's among them, so the program chooses the association too (docs/MODEL.md).",
                            lo=1, hi=10)
+    fairness_alpha: float = _opt(1.0, "alpha of the alpha-fair objective over UEs (Mo and Walrand 2000): 1 = proportional"
+                                 " fairness (the log objective), 0 = the sum of the served traffic, between the two a"
+                                 " trade of fairness for throughput (fair_value, docs/MODEL.md).", lo=0.0, hi=1.0)
     tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
                             " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
                             " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
@@ -517,7 +572,7 @@ class IlluminationScaPF:
         build_s = time.perf_counter() - t0
         res = solve_sca(inst, K=o.slot_types, solver=o.solver, max_rounds=o.max_rounds, tolerance=o.tolerance,
                         coupling_floor=o.coupling_floor, time_limit_s=o.time_limit_s, tie_break=o.tie_break,
-                        retry_solver=None if o.retry_solver == "none" else o.retry_solver)
+                        retry_solver=None if o.retry_solver == "none" else o.retry_solver, alpha=o.fairness_alpha)
         info = SolveInfo(solver=o.solver, status=res.status, compile_s=res.compile_s + build_s, solve_s=res.solve_s,
                          iterations=res.iterations, rounds=res.rounds, stop=res.stop)
         if res.x is None:
@@ -529,8 +584,9 @@ class IlluminationScaPF:
         alpha = np.zeros((K * S, snap.n_links), dtype=bool)
         alpha[:, links] = a_t
         status = res.status if res.stop != "solver" else f"optimal; round {res.rounds} {res.status}, earlier round kept"
-        info = dataclasses.replace(info, status=status, objective=geo_mean(inst, pf_value(inst, a_t.T)),
-                                   bound=geo_mean(inst, pf_value(inst, res.x)))
+        a = o.fairness_alpha
+        info = dataclasses.replace(info, status=status, objective=fair_mean(inst, fair_value(inst, a_t.T, a), a),
+                                   bound=fair_mean(inst, fair_value(inst, res.x, a), a))
         alpha = add_background(snap, alpha, offset=snap.index)
         relaxed = np.zeros(snap.n_links)
         relaxed[links] = res.x.mean(axis=1)

@@ -279,3 +279,100 @@ def test_grouped_mm_is_monotone_and_rounding_keeps_one_link_per_cell_and_slot():
     assert per_slot_sat.max() <= inst.beams_per_sat
     lit_slots = per_slot_cell.sum(axis=0)
     assert (lit_slots[inst.weight > 0] >= 1).all() and (lit_slots[inst.weight == 0] == 0).all()  # no UEs: dark
+
+
+# --- the alpha-fair objective (ScaOptions.fairness_alpha < 1) ----------------------------------------------
+
+def one_beam(w, snr):
+    """Cells on one satellite with one beam, no coupling, K = 1: served_c = x_c log2(1 + snr_c)."""
+    n = len(w)
+    return sca.SinrInstance(sat=np.zeros(n, dtype=int), snr=np.asarray(snr, dtype=float),
+                            coupling=sp.csr_matrix((n, n)), background=np.zeros(n), weight=np.asarray(w, dtype=float),
+                            demand_mbit=np.full(n, np.inf), mbit_per_se=1.0, beams_per_sat=1,
+                            colour=np.zeros(n, dtype=int))
+
+
+def test_fair_value_is_phi_at_one_and_the_served_sum_at_zero():
+    inst = random_instance(2, demand=True)
+    x = np.random.default_rng(0).uniform(0.1, 1.0, (inst.n, 3))
+    assert sca.fair_value(inst, x, 1.0, 0.01) == sca.pf_value(inst, x, 0.01)
+    s = np.minimum(sca.served_mbit(inst, x), inst.demand_mbit)
+    assert sca.fair_value(inst, x, 0.0) == pytest.approx(s[inst.weight > 0].sum(), rel=1e-12)
+    # the equally-distributed equivalent: every UE at u gives the same objective
+    v = sca.fair_value(inst, x, 0.5)
+    u = sca.fair_mean(inst, v, 0.5)
+    assert (inst.weight * u ** 0.5).sum() / 0.5 == pytest.approx(v, rel=1e-12)
+
+
+@pytest.mark.parametrize("alpha", [0.25, 0.5, 0.75])
+def test_alpha_fair_shares_match_the_closed_form(alpha):
+    # max sum_c w_c^alpha (x_c r_c)^(1 - alpha) s.t. sum x <= 1: the stationarity condition gives
+    # x_c proportional to w_c r_c^((1 - alpha) / alpha) (alpha = 1: w_c, the PF shares above)
+    w = np.array([1.0, 2.0, 3.0, 4.0])
+    snr = np.array([3.0, 7.0, 15.0, 31.0])
+    r = np.log2(1 + snr)
+    x_star = w * r ** ((1 - alpha) / alpha)
+    x_star /= x_star.sum()
+    inst = one_beam(w, snr)
+    res = sca.solve_sca(inst, K=1, max_rounds=80, tolerance=1e-9, x0=np.full((4, 1), 0.25), alpha=alpha)
+    assert res.status == "optimal"
+    assert np.allclose(res.x[:, 0], x_star, atol=2e-3)
+    assert res.phi == pytest.approx(float((w ** alpha * (x_star * r) ** (1 - alpha)).sum() / (1 - alpha)), rel=1e-5)
+    h = np.array([res.phi_start] + res.history)
+    assert np.all(np.diff(h) >= -1e-9 * np.abs(h[1:]))
+
+
+def test_alpha_zero_gives_the_beam_to_the_best_cell():
+    # sum of the served traffic: the whole beam to the cell of the highest rate, whatever its UEs
+    res = sca.solve_sca(one_beam([4.0, 1.0, 1.0], [3.0, 31.0, 7.0]), K=1, max_rounds=100, tolerance=1e-9,
+                        x0=np.full((3, 1), 1 / 3), alpha=0.0)
+    assert res.x[1, 0] > 0.99
+    assert res.phi == pytest.approx(5.0, rel=2e-3)  # log2(32)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), u=st.floats(0.0, 1.0), alpha=st.sampled_from([0.0, 0.3, 0.7]),
+       delta=st.sampled_from([0.0, 0.01]))
+def test_alpha_fair_surrogate_is_a_lower_bound_tight_at_the_point(seed, u, alpha, delta):
+    # F(x) >= F(x0) + B(x) - B(x0), B the surrogate with fair_weights at x0 (tangent of exp on the PF bound)
+    inst = random_instance(seed % 7, demand=bool(seed % 2))
+    rng = np.random.default_rng(seed)
+    x0 = rng.uniform(0.05, 1.0, (inst.n, 3))
+    strong, weak = sca.split_coupling(inst, 0.0)
+    w, ratio = sca.fair_weights(inst, x0, alpha, delta)
+    prob, xv, offset, scale = sca.surrogate(inst, x0, strong, weak, jensen_floor=0.0, tie_break=delta, weight=w,
+                                            tie_ratio=ratio)
+    on = inst.weight > 0
+    fin = on & np.isfinite(inst.demand_mbit)
+
+    def bound(x):  # sum_c w_c min(log d_c, L_c) + delta sum_fin w_c ratio_c L_c
+        xv.value = x
+        return float(prob.objective.value) / scale + float(offset[on].sum()) \
+            + delta * float((ratio * offset)[fin].sum())
+
+    s0 = sca.served_mbit(inst, x0)
+    m0 = np.minimum(s0, inst.demand_mbit)
+    tight = float((w * np.log(m0))[on].sum()) + delta * float((w * ratio * np.log(s0))[fin].sum())
+    assert bound(x0) == pytest.approx(tight, rel=1e-9, abs=1e-9)
+    f0 = sca.fair_value(inst, x0, alpha, delta)
+    x = np.clip(x0 + u * rng.uniform(-1, 1, x0.shape), 1e-3, 1.0)
+    b = bound(x)
+    assert np.isnan(b) or f0 + b - bound(x0) <= sca.fair_value(inst, x, alpha, delta) + 1e-9 * abs(f0)
+
+
+@pytest.mark.parametrize("demand", [False, True])
+def test_alpha_fair_mm_is_monotone_and_trades_fairness_for_throughput(demand):
+    inst = random_instance(4, demand=demand)
+    out = {}
+    for a in (1.0, 0.5, 0.0):
+        res = sca.solve_sca(inst, K=3, max_rounds=100, tolerance=1e-5, coupling_floor=0.0, tie_break=0.01, alpha=a)
+        assert res.status == "optimal" and res.stop == "tolerance"
+        h = np.array([res.phi_start] + res.history)
+        assert np.all(np.diff(h) >= -1e-6 * np.abs(h[1:]))
+        s = np.minimum(sca.served_mbit(inst, res.x), inst.demand_mbit)
+        out[a] = (s.sum(), np.min(s / inst.weight))
+    # a smaller alpha serves more in total (each is a local optimum: the order is checked on this instance,
+    # where it holds with a margin: 6.25, 6.45, 6.45 Mbit without demand, 5.21, 5.32, 5.46 with)
+    assert out[0.0][0] >= out[0.5][0] - 1e-3 and out[0.5][0] > out[1.0][0] + 0.05
+    if not demand:  # and PF's worst-served UE gets most (0.132 against 0.061 Mbit)
+        assert out[1.0][1] > 2 * out[0.5][1]
