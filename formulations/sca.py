@@ -37,6 +37,14 @@ phase, eps elsewhere, within the beam budget), so the result is never worse than
 fluid model. Stopping rule: stop when a round raises the weighted geometric-mean service exp(Phi / sum
 w) by less than ``tolerance`` (relative), or after ``max_rounds``; the rounds are recorded.
 
+alpha-fair objective (``fairness_alpha`` < 1; Mo and Walrand, IEEE/ACM ToN 2000): over the UEs, a cell's w
+UEs sharing its service, F(x) = sum_c w^alpha min(d, served)^(1 - alpha) / (1 - alpha); alpha = 1 is the PF
+objective above, alpha = 0 the served sum. Its MM surrogate is the PF one with per-round weights: for any
+lower bound L of log s, s^(1 - alpha) >= s0^(1 - alpha) (1 + (1 - alpha)(L - log s0)) (tangent of the convex
+exp at log s0), so maximising the PF surrogate with the weights w^alpha s0^(1 - alpha) raises F
+(``fair_weights``); stopping rule and acceptance as above with F in place of Phi, and objective and bound
+reported as F's equally-distributed equivalent service per UE (``fair_mean``).
+
 Interferers weaker than ``coupling_floor`` (times the noise) at a cell stay out of the program's rows
 and enter as a constant at the current point (updated every round): they are most entries of G and
 a small share of the interference.
@@ -479,7 +487,29 @@ def candidate_links(snap, serve: np.ndarray, cells: np.ndarray, k: int) -> tuple
     return sel, pos[lc[sel]], prim[sel]
 
 
-def sinr_instance(snap, cfg, candidates: int = 1) -> tuple[SinrInstance, np.ndarray]:
+def point_snr(snap, cfg, inst: SinrInstance, links: np.ndarray, K: int) -> np.ndarray:
+    """[n] effective SNR of every link over its cell's sample points: the SNR that gives, through the program's
+    SE, the mean over the cell's sample points (equal weights: UEs drop uniformly) of the evaluator's SE
+    (evaluate.spectral_efficiency, its cut-off included) at the interference of round robin's pattern on the
+    association (start_point); the signal at the points (Snapshot.point_snr_lin), the interference at the
+    centre, as the evaluator takes them. An effective-SINR mapping over the UE positions instead of the
+    subcarriers of link abstraction (MIESM, Brueninghaus et al., PIMRC 2005): the centre's SNR overstates a
+    link by its beam's roll-off inside the cell, and more for the beams near nadir, whose footprints are
+    smallest (docs/MODEL.md, "Rates at the UE positions")."""
+    from lmcsn_opt.evaluate import spectral_efficiency
+
+    i_ref = interference(inst, start_point(inst, K)).mean(axis=1)  # primary links lit, the others dark
+    S = snap.point_snr_lin[links].astype(float)
+    sinr = S / (1.0 + i_ref[:, None])
+    se = spectral_efficiency(sinr, cfg).mean(axis=1)
+    # a link whose every point is below the cut-off at that interference: the mean SE without the cut-off (it
+    # may clear it when the program lights fewer interferers), so that no weighted cell starts at rate 0
+    se = np.where(se > 0, se, se_of(inst, sinr).mean(axis=1))
+    se = np.minimum(se, inst.se_max * (1.0 - 1e-12)) / inst.se_alpha
+    return np.expm1(se * LN2) * (1.0 + i_ref)
+
+
+def sinr_instance(snap, cfg, candidates: int = 1, link_snr: str = "centre", K: int = 3) -> tuple[SinrInstance, np.ndarray]:
     """The instance of a snapshot and its links: with ``candidates`` = 1 the heuristics' association (one
     serving link per cell), with k > 1 up to k candidate links per cell on target satellites (the
     association's link among them, candidate_links), so the program chooses the association too. Real received
@@ -517,6 +547,8 @@ def sinr_instance(snap, cfg, candidates: int = 1) -> tuple[SinrInstance, np.ndar
                         mbit_per_se=sc.bandwidth_hz * cfg.time.snapshot_s / MBIT,
                         beams_per_sat=cfg.service_beams.beams_per_satellite, se_alpha=alpha_se, se_max=se_max,
                         colour=aim_colours(snap)[cells][ci], cell=None if primary is None else ci, primary=primary)
+    if link_snr == "points":
+        inst = dataclasses.replace(inst, snr=point_snr(snap, cfg, inst, links, K))
     return inst, links
 
 
@@ -544,6 +576,9 @@ class ScaOptions:
     fairness_alpha: float = _opt(1.0, "alpha of the alpha-fair objective over UEs (Mo and Walrand 2000): 1 = proportional"
                                  " fairness (the log objective), 0 = the sum of the served traffic, between the two a"
                                  " trade of fairness for throughput (fair_value, docs/MODEL.md).", lo=0.0, hi=1.0)
+    link_snr: str = _opt("centre", "The program's link SNR: centre = at the cell centre (as the gains are stored);"
+                         " points = the effective SNR of the evaluator's mean SE over the cell's sample points"
+                         " (point_snr, docs/MODEL.md).", choices=("centre", "points"))
     tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
                             " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
                             " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
@@ -568,7 +603,7 @@ class IlluminationScaPF:
         if o.solver not in installed_solvers():
             return _with_fallback(self, snap, state, SolveInfo(solver=o.solver, status="not_installed"))
         t0 = time.perf_counter()
-        inst, links = sinr_instance(snap, self.cfg, o.candidates)
+        inst, links = sinr_instance(snap, self.cfg, o.candidates, o.link_snr, o.slot_types)
         build_s = time.perf_counter() - t0
         res = solve_sca(inst, K=o.slot_types, solver=o.solver, max_rounds=o.max_rounds, tolerance=o.tolerance,
                         coupling_floor=o.coupling_floor, time_limit_s=o.time_limit_s, tie_break=o.tie_break,

@@ -376,3 +376,26 @@ def test_alpha_fair_mm_is_monotone_and_trades_fairness_for_throughput(demand):
     assert out[0.0][0] >= out[0.5][0] - 1e-3 and out[0.5][0] > out[1.0][0] + 0.05
     if not demand:  # and PF's worst-served UE gets most (0.132 against 0.061 Mbit)
         assert out[1.0][1] > 2 * out[0.5][1]
+
+
+# --- rates at the UE positions (ScaOptions.link_snr = "points") --------------------------------------------
+
+def test_point_snr_maps_the_mean_se_over_the_points_back_to_one_snr():
+    from types import SimpleNamespace
+
+    cfg = SimpleNamespace(user_plane=SimpleNamespace(rate_model="tr36942_shannon", shannon_alpha=0.6,
+                                                     max_spectral_efficiency_bps_per_hz=4.4, sinr_min_db=-10.0))
+    inst = dataclasses.replace(pair(snr=20.0, coupling=3.0), se_alpha=0.6, se_max=4.4)
+    # round robin's start with K = 2: each cell lit 0.98 in its phase, 0.02 in the other's; mean interference
+    # over the two types at either cell = 3 x (0.02 + 0.98) / 2 = 1.5
+    i_ref = 1.5
+    pts = np.array([[20.0] * 7, [40.0, 20.0, 10.0, 5.0, 2.0, 1.0, 0.05]])
+    snap = SimpleNamespace(point_snr_lin=pts)
+    s_eff = sca.point_snr(snap, cfg, inst, np.array([0, 1]), K=2)
+    assert s_eff[0] == pytest.approx(20.0, rel=1e-9)  # every point at the centre's SNR: the centre's SNR
+    sinr = pts[1] / (1 + i_ref)
+    se = np.where(sinr >= 0.1, np.minimum(0.6 * np.log2(1 + sinr), 4.4), 0.0).mean()  # the point at 0.05 / 2.5: cut off
+    assert 0.6 * np.log2(1 + s_eff[1] / (1 + i_ref)) == pytest.approx(se, rel=1e-9)
+    # every point below the cut-off: the mean SE without it, not a rate of 0
+    low = sca.point_snr(SimpleNamespace(point_snr_lin=np.full((2, 7), 0.2)), cfg, inst, np.array([0, 1]), K=2)
+    assert low == pytest.approx(np.full(2, 0.2), rel=1e-9)
