@@ -632,6 +632,10 @@ class IlluminationScaPF:
 class ScaAssocOptions(ScaOptions):
     candidates: int = _opt(2, "Candidate links per cell the program may light: the association's serving link and the"
                            " next best by SNR on target satellites (k = 2), or more; docs/MODEL.md.", lo=1, hi=10)
+    link_snr: str = _opt("points", "The program's link SNR: points = the effective SNR of the evaluator's mean SE over the"
+                         " cell's sample points (point_snr; measured: x1.02 the area traffic capacity and x1.07 the"
+                         " 5th-percentile user rate of centre on a full-buffer snapshot, docs/MODEL.md); centre = at"
+                         " the cell centre.", choices=("centre", "points"))
 
 
 @register("illumination_sca_pf_assoc", ScaAssocOptions)
@@ -639,4 +643,4 @@ class IlluminationScaPFAssoc(IlluminationScaPF):
     """illumination_sca_pf that chooses the association too: each cell may be lit through its association's
     link or another candidate link on a target satellite (ScaOptions.candidates), one link per cell and
     slot; MM from the better of round robin's pattern on the association's links and on each cell's
-    highest-SNR candidate (formulations/sca.py, best_start)."""
+    highest-SNR candidate (formulations/sca.py, best_start); link SNRs from the cell's sample points (link_snr)."""
