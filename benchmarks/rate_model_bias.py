@@ -2,11 +2,12 @@
 positions"), on snapshot 0 of a full-buffer scenario: for round robin's pattern on the association's links
 and on each cell's highest-SNR candidate (formulations/sca.py, start_point and best_start), the area traffic
 capacity that the program's fluid model predicts with centre SNRs (link_snr = centre) and with the effective
-SNR over the sample points (link_snr = points), beside what the evaluator measures for the rounded frame.
-With --power, a probe of per-link power control on the second pattern: projected ascent on the powers (at
-most nominal) of the fluid model's PF objective and served sum.
+SNR over the sample points (link_snr = points), beside what the evaluator measures for the rounded frame
+(the candidates ranked by their centre SNRs, best_start's ranking with link_snr = centre). With --power, a
+probe of per-link power control on the second pattern, in the centre-SNR model: projected ascent on the
+powers (at most nominal) of the fluid model's PF objective and served sum.
 
-    python benchmarks/rate_model_bias.py                 # full_buffer__seed=20241212, about 1 min
+    python benchmarks/rate_model_bias.py                 # full_buffer__seed=20241212, about 15 s
     python benchmarks/rate_model_bias.py --power
 """
 
@@ -35,12 +36,12 @@ def measured_kbps_per_km2(snap, cfg, ues, inst, links, x) -> float:
     alpha = np.zeros((K * S, snap.n_links), dtype=bool)
     alpha[:, links] = sca.round_types(inst, x, S)
     dec = Decision(scheme="probe", alpha=add_background(snap, alpha, offset=snap.index))
-    res = evaluate.evaluate(snap, dec, ues, np.full(ues.n, np.inf))
-    return res.cell_capacity_bps.sum() / 1e3 / (snap.scene.target_area_m2 / 1e6)
+    fb = evaluate.full_buffer(snap, dec, evaluate.frame_radio(snap, dec), ues)
+    return fb.cell_capacity_bps.sum() / 1e3 / (snap.scene.target_area_m2 / 1e6)
 
 
 def fluid_kbps_per_km2(inst, x, area_m2: float, snapshot_s: float) -> float:
-    return sca.served_mbit(inst, x).sum() * 1e3 / snapshot_s / (area_m2 / 1e6)
+    return sca.served_mbit(inst, x)[inst.weight > 0].sum() * 1e3 / snapshot_s / (area_m2 / 1e6)
 
 
 def power_probe(inst, x, steps: int = 300) -> None:
@@ -88,7 +89,7 @@ def main() -> None:
     ap.add_argument("--scenario", default="full_buffer__seed=20241212")
     ap.add_argument("--power", action="store_true", help="also the power-control probe")
     a = ap.parse_args()
-    warnings.filterwarnings("ignore")
+    warnings.filterwarnings("ignore", category=RuntimeWarning)
     cfg = config.load_study(ROOT / "studies" / "opt_vs_heuristics.toml").scenario(a.scenario)
     scene = snapshot.build_scene(cfg)
     ues = traffic.drop_ues(scene)

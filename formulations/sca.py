@@ -41,9 +41,10 @@ alpha-fair objective (``fairness_alpha`` < 1; Mo and Walrand, IEEE/ACM ToN 2000)
 UEs sharing its service, F(x) = sum_c w^alpha min(d, served)^(1 - alpha) / (1 - alpha); alpha = 1 is the PF
 objective above, alpha = 0 the served sum. Its MM surrogate is the PF one with per-round weights: for any
 lower bound L of log s, s^(1 - alpha) >= s0^(1 - alpha) (1 + (1 - alpha)(L - log s0)) (tangent of the convex
-exp at log s0), so maximising the PF surrogate with the weights w^alpha s0^(1 - alpha) raises F
+exp at log s0), so maximising the PF surrogate with the weights w^alpha min(d, s0)^(1 - alpha) raises F
 (``fair_weights``); stopping rule and acceptance as above with F in place of Phi, and objective and bound
-reported as F's equally-distributed equivalent service per UE (``fair_mean``).
+reported through F's equally-distributed equivalent service per UE, scaled to meet the geometric-mean
+service at alpha = 1 (``fair_mean``).
 
 Interferers weaker than ``coupling_floor`` (times the noise) at a cell stay out of the program's rows
 and enter as a constant at the current point (updated every round): they are most entries of G and
@@ -183,23 +184,28 @@ def fair_value(inst: SinrInstance, x: np.ndarray, alpha: float = 1.0, tie_break:
 
 def fair_mean(inst: SinrInstance, value: float, alpha: float = 1.0) -> float:
     """The objective as a rate, Mbit per snapshot: alpha = 1, the weighted geometric-mean service of the cells
-    (geo_mean); alpha < 1, the equally-distributed equivalent service per UE u, sum_c w_c U(u) = value."""
+    (geo_mean); alpha < 1, the equally-distributed equivalent service per UE u (sum_c w_c U(u) = value) times
+    the weighted geometric mean of the UEs per cell, exp(sum_c w_c log w_c / sum w), so that it tends to
+    geo_mean as alpha -> 1 (the PF objective over UEs is Phi - sum_c w_c log w_c)."""
     if alpha >= 1.0:
         return geo_mean(inst, value)
-    return float(max(value * (1.0 - alpha), 0.0) / max(inst.weight.sum(), 1e-300)) ** (1.0 / (1.0 - alpha))
+    W = max(inst.weight.sum(), 1e-300)
+    on = inst.weight > 0
+    u = float(max(value * (1.0 - alpha), 0.0) / W) ** (1.0 / (1.0 - alpha))
+    return u * float(np.exp((inst.weight[on] * np.log(inst.weight[on])).sum() / W))
 
 
-def fair_weights(inst: SinrInstance, x0: np.ndarray, alpha: float, tie_break: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def fair_weights(inst: SinrInstance, x0: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
     """(weight [C], tie ratio [C]) of the PF surrogate that minorises the alpha-fair objective at x0 (alpha < 1):
     s^(1 - alpha) = exp((1 - alpha) log s) >= s0^(1 - alpha) (1 + (1 - alpha)(L - log s0)) for any lower bound L of
-    log s (tangent of the convex exp), so up to constants and the factor 1 - alpha the surrogate is the PF one with
-    the weights w_c^alpha min(d_c, s0_c)^(1 - alpha); its tie-break term carries w_c^alpha s0_c^(1 - alpha), i.e.
+    log s (tangent of the convex exp; the 1 / (1 - alpha) of F cancels the tangent's 1 - alpha), so up to a
+    constant the surrogate is the PF one with the weights w_c^alpha min(d_c, s0_c)^(1 - alpha); its tie-break term carries w_c^alpha s0_c^(1 - alpha), i.e.
     the ratio (s0_c / min(d_c, s0_c))^(1 - alpha) to those weights."""
     p = 1.0 - alpha
     s0 = np.maximum(served_mbit(inst, x0), 1e-12)
     cap = np.minimum(s0, inst.demand_mbit)
     w = np.where(inst.weight > 0, inst.weight ** alpha * cap ** p, 0.0)
-    return w, (s0 / cap) ** p
+    return w, np.where(cap > 0, (s0 / np.maximum(cap, 1e-300)) ** p, 1.0)  # a cell without demand: no tie term
 
 
 def start_point(inst: SinrInstance, K: int, eps: float = 0.02) -> np.ndarray:
@@ -358,7 +364,7 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
     for _ in range(max_rounds):
         t1 = time.perf_counter()
         xs = np.maximum(x, 1e-6)
-        w_r, ratio = (None, None) if alpha >= 1.0 else fair_weights(inst, xs, alpha, tie_break)
+        w_r, ratio = (None, None) if alpha >= 1.0 else fair_weights(inst, xs, alpha)
         prob, xv, _, _ = surrogate(inst, xs, strong, weak, tie_break=tie_break, weight=w_r, tie_ratio=ratio)
         compile_s += time.perf_counter() - t1
         out = solve(prob, solver, time_limit_s, settings=SOLVER_SETTINGS)
@@ -558,8 +564,8 @@ class ScaOptions:
                        choices=("clarabel", "scs"))
     slot_types: int = _opt(3, "Slot types K of the frame (3: round robin's colour phases).", lo=1, hi=12)
     max_rounds: int = _opt(8, "Most surrogate solves (MM rounds).", lo=1, hi=100)
-    tolerance: float = _opt(1e-3, "Stop when a round raises the weighted geometric-mean service by less than"
-                            " this (relative).", lo=0.0, hi=1.0)
+    tolerance: float = _opt(1e-3, "Stop when a round raises the weighted geometric-mean service (fairness_alpha < 1:"
+                            " the equally-distributed equivalent service) by less than this (relative).", lo=0.0, hi=1.0)
     coupling_floor: float = _opt(0.02, "Interferers weaker than this (x noise) at a cell enter as a constant at the"
                                  " current point instead of as program rows.", lo=0.0)
     time_limit_s: float = _opt(300.0, "Solver wall-clock limit per round (measured first rounds: 70-205 s on 2 loaded"

@@ -160,13 +160,14 @@ def test_sca_assoc_scheme_chooses_links_one_per_cell_and_slot():
     assert dec.info.objective > 0.95 * dec.info.bound
     # the scheme's link SNRs (link_snr = points): the effective SNR of the mean SE over each link's sample
     # points lies within the points' SNRs wherever every point clears the evaluator's cut-off, and never above
-    # the best point
+    # their mean
     pts, cand_p = sca.sinr_instance(snap, cfg, 2, "points")
     assert np.array_equal(cand_p, cand) and np.array_equal(pts.coupling.indptr, inst.coupling.indptr)
     S = snap.point_snr_lin[cand].astype(float)
     i_ref = sca.interference(inst, sca.start_point(inst, 3)).mean(axis=1)
     clear = (S / (1 + i_ref[:, None]) >= 10 ** (cfg.user_plane.sinr_min_db / 10)).all(axis=1)
     assert clear.mean() > 0.9
-    assert (pts.snr <= S.max(axis=1) * (1 + 1e-9)).all()
+    assert sca.ScaAssocOptions().link_snr == "points" and sca.ScaOptions().link_snr == "centre"
+    assert (pts.snr <= S.mean(axis=1) * (1 + 1e-9)).all()  # Jensen: the mean SE is at most the SE of the mean
     assert (pts.snr[clear] >= S[clear].min(axis=1) * (1 - 1e-9)).all()
     assert np.median(pts.snr / inst.snr) < 1.0  # the centre overstates the cell (the beam's roll-off)

@@ -298,10 +298,47 @@ def test_fair_value_is_phi_at_one_and_the_served_sum_at_zero():
     assert sca.fair_value(inst, x, 1.0, 0.01) == sca.pf_value(inst, x, 0.01)
     s = np.minimum(sca.served_mbit(inst, x), inst.demand_mbit)
     assert sca.fair_value(inst, x, 0.0) == pytest.approx(s[inst.weight > 0].sum(), rel=1e-12)
-    # the equally-distributed equivalent: every UE at u gives the same objective
+    # the equally-distributed equivalent: every UE at u gives the same objective (fair_mean reports u times
+    # the geometric mean of the UEs per cell), and near alpha = 1 it meets the geometric-mean service
     v = sca.fair_value(inst, x, 0.5)
-    u = sca.fair_mean(inst, v, 0.5)
-    assert (inst.weight * u ** 0.5).sum() / 0.5 == pytest.approx(v, rel=1e-12)
+    w = inst.weight
+    g_w = np.exp((w * np.log(w)).sum() / w.sum())
+    u = sca.fair_mean(inst, v, 0.5) / g_w
+    assert (w * u ** 0.5).sum() / 0.5 == pytest.approx(v, rel=1e-12)
+    plain = dataclasses.replace(inst, demand_mbit=np.full(inst.n, np.inf))
+    assert sca.fair_mean(plain, sca.fair_value(plain, x, 1 - 1e-6), 1 - 1e-6) == pytest.approx(
+        sca.geo_mean(plain, sca.pf_value(plain, x)), rel=1e-4)
+
+
+def test_fair_weights_are_the_tangent_slopes():
+    # w_c^alpha min(d_c, s0_c)^(1 - alpha) and the tie ratio (s0_c / min(d_c, s0_c))^(1 - alpha); a cell without
+    # UEs gets no weight, a cell with no demand no tie term
+    inst = random_instance(5, demand=True)
+    inst = dataclasses.replace(inst, weight=np.r_[0.0, inst.weight[1:]], demand_mbit=np.r_[inst.demand_mbit[:-1], 0.0])
+    x0 = np.random.default_rng(1).uniform(0.1, 1.0, (inst.n, 3))
+    s0 = sca.served_mbit(inst, x0)
+    m0 = np.minimum(s0, inst.demand_mbit)
+    with np.errstate(all="raise"):
+        w, ratio = sca.fair_weights(inst, x0, 0.3)
+    on = inst.weight > 0
+    assert w[0] == 0.0 and np.allclose(w[on], inst.weight[on] ** 0.3 * np.maximum(m0[on], 1e-12) ** 0.7, rtol=1e-12)
+    pos = m0 > 0
+    assert np.allclose(ratio[pos], (s0[pos] / m0[pos]) ** 0.7, rtol=1e-12) and ratio[-1] == 1.0
+    assert (ratio[(s0 > inst.demand_mbit) & (inst.demand_mbit > 0)] > 1).all()  # the capped cells' tie terms weigh more
+
+
+def test_the_surrogate_with_the_ue_weights_is_the_plain_one():
+    # weight = the UEs and tie ratio 1 give the very program of the PF path (alpha = 1 keeps its results)
+    inst = random_instance(3, demand=True)
+    x0 = np.random.default_rng(2).uniform(0.1, 1.0, (inst.n, 3))
+    strong, weak = sca.split_coupling(inst, 0.0)
+    a = sca.surrogate(inst, x0, strong, weak, tie_break=0.01)
+    b = sca.surrogate(inst, x0, strong, weak, tie_break=0.01, weight=inst.weight, tie_ratio=np.ones(inst.n))
+    assert np.array_equal(a[2], b[2]) and a[3] == b[3]
+    for x in (x0, np.clip(x0 * 0.7, 0, 1)):
+        a[1].value = x
+        b[1].value = x
+        assert a[0].objective.value == b[0].objective.value
 
 
 @pytest.mark.parametrize("alpha", [0.25, 0.5, 0.75])
@@ -339,7 +376,7 @@ def test_alpha_fair_surrogate_is_a_lower_bound_tight_at_the_point(seed, u, alpha
     rng = np.random.default_rng(seed)
     x0 = rng.uniform(0.05, 1.0, (inst.n, 3))
     strong, weak = sca.split_coupling(inst, 0.0)
-    w, ratio = sca.fair_weights(inst, x0, alpha, delta)
+    w, ratio = sca.fair_weights(inst, x0, alpha)
     prob, xv, offset, scale = sca.surrogate(inst, x0, strong, weak, jensen_floor=0.0, tie_break=delta, weight=w,
                                             tie_ratio=ratio)
     on = inst.weight > 0
