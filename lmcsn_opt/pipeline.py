@@ -27,6 +27,8 @@ import sys
 import threading
 import time
 import traceback
+import uuid
+from pathlib import Path
 
 import numpy as np
 
@@ -61,9 +63,10 @@ class _Unpickler(pickle.Unpickler):
         return self._scene
 
 
-def write_slot(snap, scene, shm):
-    """Put a snapshot's arrays into shared memory ``shm`` (a new, larger one when it does not fit: the
-    caller unlinks the old one). Returns (shm, skeleton bytes, [(offset, nbytes)] of the buffers)."""
+def write_slot(snap, scene, shm, name: str | None = None):
+    """Put a snapshot's arrays into shared memory ``shm`` (a new, larger one, named ``name`` when given, when it
+    does not fit: the caller unlinks the old one). Returns (shm, skeleton bytes, [(offset, nbytes)] of the
+    buffers)."""
     from multiprocessing import shared_memory
 
     buffers: list = []
@@ -75,7 +78,7 @@ def write_slot(snap, scene, shm):
         spans.append((off, r.nbytes))
         off += -(-r.nbytes // _ALIGN) * _ALIGN
     if shm is None or shm.size < off:
-        shm = shared_memory.SharedMemory(create=True, size=max(_ALIGN, int(off * 1.25)))
+        shm = shared_memory.SharedMemory(name=name, create=True, size=max(_ALIGN, int(off * 1.25)))
     buf = shm.buf
     for (o, nb), r in zip(spans, raws):
         buf[o:o + nb] = r
@@ -139,7 +142,7 @@ def _child_signals() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _producer(study_path, scenario, n, feeds, releases, control, status, n_slots):
+def _producer(study_path, scenario, n, feeds, releases, control, status, n_slots, prefix=None):
     from . import orbits, snapshot
     from ._memory import keep_freed_memory
     from .config import load_study
@@ -166,7 +169,7 @@ def _producer(study_path, scenario, n, feeds, releases, control, status, n_slots
             snap = snapshot.build_snapshot(scene, eph, k)
             t1 = time.perf_counter()
             old = slots[i]
-            slots[i], skeleton, spans = write_slot(snap, scene, old)
+            slots[i], skeleton, spans = write_slot(snap, scene, old, None if prefix is None else f"{prefix}{k}")
             del snap
             if old is not None and old is not slots[i]:  # released by every consumer; they re-attach by name
                 old.close()
@@ -294,10 +297,14 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
     from multiprocessing import resource_tracker
 
     resource_tracker.ensure_running()  # one tracker for the group: it unlinks the slots if all of it dies
+    # the producer names its slots PREFIX<k>: a slot created just before a stop, whose "slot" message never left
+    # the producer, is found by its name and unlinked too (else the tracker warns of a leak at exit)
+    prefix = f"lm{os.getpid()}{uuid.uuid4().hex[:6]}_"
     status, releases, control = ctx.Queue(), ctx.Queue(), ctx.Queue()
     feeds = [ctx.Queue() for _ in procs_units]
     children = {"producer": ctx.Process(target=_producer, name="lmcsn-snapshots", daemon=True,
-                                        args=(study_path, members[0], n, feeds, releases, control, status, N_SLOTS))}
+                                        args=(study_path, members[0], n, feeds, releases, control, status, N_SLOTS,
+                                              prefix))}
     for cid, units in enumerate(procs_units):
         children[cid] = ctx.Process(target=_consumer, name=f"lmcsn-chains-{cid}", daemon=True,
                                     args=(cid, study_path, units, n, out_dir, resume, checkpoint_every, feeds[cid],
@@ -366,10 +373,17 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
                 break
             if kind == "slot":
                 slot_names.add(payload)
-        _unlink(slot_names)  # left behind by a failed or terminated producer (a finished one unlinked them)
+        _unlink(slot_names | named_slots(prefix))  # left by a failed or terminated producer (a finished one unlinked them)
     results.append({"scenario": members[0], "chain": ",".join(members) + "/snapshots", "start": min(starts.values()),
                     "recomputed": [], "timings": prod})
     return results
+
+
+def named_slots(prefix: str) -> set:
+    """Names of the shared-memory segments that start with ``prefix`` (POSIX shared memory lives in /dev/shm
+    on Linux; elsewhere none are found and the slots the parent heard of are all it unlinks)."""
+    shm_dir = Path("/dev/shm")
+    return {f.name for f in shm_dir.glob(prefix + "*")} if shm_dir.is_dir() else set()
 
 
 def _unlink(names) -> None:

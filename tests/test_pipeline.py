@@ -1,6 +1,7 @@
 """Local multi-process execution: physical-layer groups, snapshots in shared memory, chain split."""
 
 import dataclasses
+import os
 from pathlib import Path
 
 import numpy as np
@@ -104,3 +105,16 @@ def test_dask_tasks_split_only_with_more_workers_than_scenarios(paper_pair):
                                                          ("ue300", ["round_robin"], ["nearest", "ssb_plan_nearest"])]
     split = runner.dask_jobs(study, ["ue100", "ue300"], ["round_robin"], n, "out", False, 10, True, 8, "s.toml")
     assert len(split) == 4 and sorted(j[1] for j in split) == ["ue100", "ue100", "ue300", "ue300"]
+
+
+@pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="POSIX shared memory not under /dev/shm")
+def test_a_named_slot_the_parent_never_heard_of_is_found_and_unlinked(paper_pair):
+    # a producer stopped between creating a slot and announcing it: the parent finds the slot by the group's
+    # prefix and unlinks it (before this, the resource tracker warned of a leak on a stop mid-snapshot)
+    _, scene_a, _, snap_a, _ = paper_pair
+    prefix = f"lmtest{os.getpid()}_"
+    shm, _, _ = pipeline.write_slot(snap_a, scene_a, None, f"{prefix}3")
+    shm.close()
+    assert pipeline.named_slots(prefix) == {f"{prefix}3"} and pipeline.named_slots("lmnone_") == set()
+    pipeline._unlink(pipeline.named_slots(prefix))
+    assert not (Path("/dev/shm") / f"{prefix}3").exists() and pipeline.named_slots(prefix) == set()
