@@ -41,6 +41,10 @@ def test_estimate_within_factor_1_3_of_measured_peak(tmp_path, name, workers, sn
     ratio = r["estimate"] / r["measured"]
     # measured 2026-12-17: 0.98 (small), 1.23 (ues), 1.05 (sats), 0.99 (sats, 2 workers)
     assert 1 / 1.3 <= ratio <= 1.3, (name, workers, r["estimate"], r["measured"])
+    # and the band is tight enough to catch an estimate that misses its largest term (the UEs, the
+    # constellation or the per-worker base): without it every case falls below 1 / 1.3 (0.28-0.33 measured)
+    largest = max(b for _, _, b in r["drivers"])
+    assert (r["estimate"] - largest) / r["measured"] < 1 / 1.3, (name, largest, r["measured"])
 
 
 @pytest.mark.parametrize("name", ["ues", "sats"])
@@ -53,6 +57,10 @@ def test_estimate_tracks_what_a_bigger_study_adds(tmp_path, name):
     assert grown_meas > 0.05e9, (name, grown_meas)  # the bigger study really takes more
     # measured 2026-12-17: 1.38 (ues), 1.09 (sats): the estimate may overshoot what a study adds, not undershoot
     assert 1 / 1.2 <= grown_est / grown_meas <= 1.5, (name, grown_est, grown_meas)
+    # an estimate blind to the study's key (its largest driver held at the small study's value) fails the band
+    key, _, big_b = max((d for d in big["drivers"] if d[0] != "--workers"), key=lambda d: d[2])
+    small_b = next((b for k, _, b in small["drivers"] if k == key), 0.0)
+    assert (grown_est - (big_b - small_b)) / grown_meas < 1 / 1.2, (name, key, big_b, small_b, grown_meas)
 
 
 def test_the_three_sizes_are_driven_by_different_keys():
