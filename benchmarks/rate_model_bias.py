@@ -102,11 +102,7 @@ def main() -> None:
           f" {np.median(ratio[~prim]):+.2f} on the other candidates; p10/p90 {np.percentile(ratio, 10):+.2f} /"
           f" {np.percentile(ratio, 90):+.2f}")
     area, T = scene.target_area_m2, cfg.time.snapshot_s
-    g = inst.groups
-    order = np.lexsort((-inst.snr, g))
-    top = np.zeros(inst.n, dtype=bool)
-    top[order[np.r_[True, g[order][1:] != g[order][:-1]]]] = True
-    best = dataclasses.replace(inst, primary=top)
+    best = dataclasses.replace(inst, primary=sca.highest_snr_links(inst))
     print("pattern | fluid, centre SNR | fluid, points | evaluator (kbit/s/km^2)")
     for name, x in (("round robin on the association", sca.start_point(inst, K)),
                     ("round robin on the highest-SNR candidates", sca.start_point(best, K))):

@@ -220,6 +220,15 @@ def start_point(inst: SinrInstance, K: int, eps: float = 0.02) -> np.ndarray:
     return feasible(inst, x)
 
 
+def highest_snr_links(inst: SinrInstance) -> np.ndarray:
+    """[n] bool: each cell's highest-SNR link."""
+    g = inst.groups
+    order = np.lexsort((-inst.snr, g))
+    best = np.zeros(inst.n, dtype=bool)
+    best[order[np.r_[True, g[order][1:] != g[order][:-1]]]] = True
+    return best
+
+
 def best_start(inst: SinrInstance, K: int, tie_break: float = 0.0, alpha: float = 1.0) -> np.ndarray:
     """Start of an association-aware instance: round robin's pattern (start_point) on the association's
     links, or on each cell's highest-SNR candidate, whichever has the higher Phi (MM is a local method: from
@@ -227,11 +236,7 @@ def best_start(inst: SinrInstance, K: int, tie_break: float = 0.0, alpha: float 
     x_a = start_point(inst, K)
     if inst.primary is None:
         return x_a
-    g = inst.groups
-    order = np.lexsort((-inst.snr, g))
-    best = np.zeros(inst.n, dtype=bool)
-    best[order[np.r_[True, g[order][1:] != g[order][:-1]]]] = True
-    x_b = start_point(dataclasses.replace(inst, primary=best), K)
+    x_b = start_point(dataclasses.replace(inst, primary=highest_snr_links(inst)), K)
     return x_b if fair_value(inst, x_b, alpha, tie_break) > fair_value(inst, x_a, alpha, tie_break) else x_a
 
 
