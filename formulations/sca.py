@@ -34,7 +34,11 @@ point x0, so Phi never decreases from round to round:
 The surrogate is an exponential-cone program (Clarabel), built with constants every round (see
 ``surrogate`` for why not DPP). Start: round robin's pattern (x = 1 - eps in the cell's colour
 phase, eps elsewhere, within the beam budget), so the result is never worse than round robin in the
-fluid model. Stopping rule: stop when a round raises the weighted geometric-mean service exp(Phi / sum
+fluid model. With several candidate links per cell the start is the better of that pattern on the
+association's links and on each cell's highest-SNR candidate, and ``start_spread`` moves a share of each
+cell's start onto its other candidates: Jensen's weights follow the current terms, so a round can only
+multiply a term's share by a bounded factor and a dark link lights slowly (the result is then kept only if
+it beats the unspread start). Stopping rule: stop when a round raises the weighted geometric-mean service exp(Phi / sum
 w) by less than ``tolerance`` (relative), or after ``max_rounds``; the rounds are recorded.
 
 alpha-fair objective (``fairness_alpha`` < 1; Mo and Walrand, IEEE/ACM ToN 2000): over the UEs, a cell's w
@@ -210,11 +214,15 @@ def fair_weights(inst: SinrInstance, x0: np.ndarray, alpha: float) -> tuple[np.n
 
 def start_point(inst: SinrInstance, K: int, eps: float = 0.02) -> np.ndarray:
     """Round robin's pattern as shares: 1 - eps in the cell's colour phase, eps elsewhere, scaled into the
-    beam budget of every satellite in every type."""
+    beam budget of every satellite in every type. With K a multiple of the colours (6 types, 3 colours), a cell's
+    phase is every type of its colour (k mod 3 = colour), the same pattern split finer."""
     n = inst.n
-    colour = (np.arange(n) % K) if inst.colour is None else np.asarray(inst.colour) % K
-    x = np.full((n, K), eps)
-    x[np.arange(n), colour] = 1.0 - eps
+    colour = np.arange(n) % K if inst.colour is None else np.asarray(inst.colour)
+    n_col = K if inst.colour is None else int(colour.max(initial=0)) + 1
+    # a cell's phase: its colour's types (K a multiple of the colours: every n_col-th type), else colour mod K
+    phase = np.arange(K)[None, :] % n_col == colour[:, None] if 1 < n_col < K and K % n_col == 0 else \
+        np.arange(K)[None, :] == (colour % K)[:, None]
+    x = np.where(phase, 1.0 - eps, eps)
     if inst.primary is not None:  # the other candidate links start dark
         x[~np.asarray(inst.primary, dtype=bool)] = 0.0
     return feasible(inst, x)
@@ -229,15 +237,28 @@ def highest_snr_links(inst: SinrInstance) -> np.ndarray:
     return best
 
 
-def best_start(inst: SinrInstance, K: int, tie_break: float = 0.0, alpha: float = 1.0) -> np.ndarray:
+def best_start(inst: SinrInstance, K: int, tie_break: float = 0.0, alpha: float = 1.0,
+               spread: float = 0.0) -> np.ndarray:
     """Start of an association-aware instance: round robin's pattern (start_point) on the association's
-    links, or on each cell's highest-SNR candidate, whichever has the higher Phi (MM is a local method: from
-    the association's pattern a cell moves to another satellite only through shares of both)."""
+    links, or on each cell's highest-SNR candidate, whichever has the higher objective (MM is a local method:
+    from the association's pattern a cell moves to another satellite only through shares of both). With
+    ``spread`` s > 0, a share s of each cell's start shares then moves onto its other candidate links (evenly):
+    Jensen's weights make a round multiply a term's share, so a link that starts at 0 stays dark, and from
+    either start almost no cell changes satellite (docs/MODEL.md)."""
     x_a = start_point(inst, K)
     if inst.primary is None:
         return x_a
     x_b = start_point(dataclasses.replace(inst, primary=highest_snr_links(inst)), K)
-    return x_b if fair_value(inst, x_b, alpha, tie_break) > fair_value(inst, x_a, alpha, tie_break) else x_a
+    x = x_b if fair_value(inst, x_b, alpha, tie_break) > fair_value(inst, x_a, alpha, tie_break) else x_a
+    if spread > 0:
+        g = inst.groups
+        tot = np.zeros((inst.n_cells, K))
+        np.add.at(tot, g, x)
+        others = np.bincount(g, minlength=inst.n_cells)[g] - 1  # the cell's other links
+        lit = x.sum(axis=1) > 0
+        keep = np.where(others > 0, 1.0 - spread, 1.0)[:, None]
+        x = feasible(inst, np.where(lit[:, None], x * keep, tot[g] * spread / np.maximum(others, 1)[:, None]))
+    return x
 
 
 def split_coupling(inst: SinrInstance, coupling_floor: float) -> tuple[sp.csr_matrix, sp.csr_matrix]:
@@ -347,7 +368,8 @@ def feasible(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
 
 def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_rounds: int = 8, tolerance: float = 1e-3,
               coupling_floor: float = 0.02, time_limit_s: float = 300.0, x0: np.ndarray | None = None,
-              tie_break: float = 0.0, retry_solver: str | None = None, alpha: float = 1.0) -> ScaResult:
+              tie_break: float = 0.0, retry_solver: str | None = None, alpha: float = 1.0,
+              spread: float = 0.0) -> ScaResult:
     """MM rounds from x0 (default: best_start, which is start_point with one link per cell) until a round raises the geometric-mean service by less
     than ``tolerance``, or max_rounds. A round's point is accepted only if it raises Phi (evaluated
     exactly, after ``feasible``); a round ending "optimal_inaccurate" with a point is accepted on that
@@ -360,9 +382,11 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
     t0 = time.perf_counter()
     strong, weak = split_coupling(inst, coupling_floor)
     compile_s = time.perf_counter() - t0
-    start = best_start(inst, K, tie_break, alpha) if x0 is None else np.asarray(x0, dtype=float)
+    start = best_start(inst, K, tie_break, alpha, spread) if x0 is None else np.asarray(x0, dtype=float)
     x, phi = start, fair_value(inst, start, alpha, tie_break)
     phi_start = phi
+    # a spread start sits below the unspread one; the result is never worse than that (nor than round robin's)
+    ref = best_start(inst, K, tie_break, alpha) if x0 is None and spread > 0 and inst.primary is not None else None
     hist, solve_s, iters, status, stop, rounds, accepted, inexact = [], 0.0, 0, "optimal", "max_rounds", 0, 0, 0
     retried = ""
     W = max(inst.weight.sum(), 1e-300)
@@ -408,6 +432,8 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
         if gain < np.log1p(tolerance):
             stop = "tolerance"
             break
+    if ref is not None and x is not None and fair_value(inst, ref, alpha, tie_break) > phi:
+        x, phi, stop = ref, fair_value(inst, ref, alpha, tie_break), stop + "; start kept"
     if inexact and status == "optimal":
         status = f"optimal; {inexact} rounds optimal_inaccurate, verified"
     status = retried + status
@@ -476,6 +502,96 @@ def round_types(inst: SinrInstance, x: np.ndarray, slots_per_type: int) -> np.nd
             recv[np.ix_(pick, G.indices[a:b])] += G.data[a:b]  # what l's beam puts on the cells it reaches
         alpha[k::K] = lit
     return alpha
+
+
+def _cell_utility(inst: SinrInstance, cells: np.ndarray, s: np.ndarray, alpha: float) -> np.ndarray:
+    """Each cell's term of fair_value (demand cap included, no tie-break) at service s (broadcast over s)."""
+    w = inst.weight[cells]
+    s = np.maximum(np.minimum(s, inst.demand_mbit[cells]), 1e-12)
+    return w * np.log(s) if alpha >= 1.0 else w ** alpha * s ** (1.0 - alpha) / (1.0 - alpha)
+
+
+def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, passes: int = 3) -> tuple[np.ndarray, int]:
+    """Local search on a rounded frame [F, n] (bool) with the exact per-slot objective (fair_value of the binary
+    frame, the value round_types' frame is reported with): a pass visits every link of a weighted cell and makes
+    its best single change, if it raises the objective: light it in one more slot, darken it in one of its slots,
+    or move it from one of its slots to another, within the beam budget and one link per cell and slot. A change
+    touches two slots, so its value is computed from the link's victims only (its coupling row) and the state
+    (interference, rates, cells' service) is updated in place; the pass ends with a full recomputation. Returns the
+    frame and the number of changes. Why: the relaxation averages the interference over a slot type, so it
+    leaves beams dark that are worth lighting in the slots where they disturb least (measured on a full-buffer
+    snapshot: a pass lights about 590 more beam-slots of the 38,000; docs/MODEL.md)."""
+    A = np.asarray(frame, dtype=bool).copy()
+    F, n = A.shape
+    G = inst.coupling.tocsr()
+    g = inst.groups
+    B = inst.beams_per_sat
+    n_sat = int(inst.sat.max(initial=-1)) + 1
+    C = inst.n_cells
+
+    def rate(i, links):  # Mbit per unit of slot share of the links at interference i
+        return inst.mbit_per_se * se_of(inst, inst.snr[links] / (1.0 + i))
+
+    changes = 0
+    for _ in range(passes):
+        I = interference(inst, A.T.astype(float)).T  # [F, n]
+        R = rate(I, np.arange(n))
+        sc = inst.per_cell((A * R).sum(axis=0) / F)
+        used = np.stack([np.bincount(inst.sat[A[f]], minlength=n_sat) for f in range(F)])
+        cell_lit = np.zeros((F, C), dtype=bool)
+        for f in range(F):
+            cell_lit[f, g[A[f]]] = True
+        made = 0
+        for l in np.flatnonzero(inst.weight[g] > 0):
+            a, b = G.indptr[l], G.indptr[l + 1]
+            v, gv = G.indices[a:b], G.data[a:b]
+            uc, inv = np.unique(g[v], return_inverse=True)
+            P = sp.csr_matrix((np.ones(v.size), (np.arange(v.size), inv)), shape=(v.size, uc.size))
+            Av = A[:, v]
+            add = np.asarray((P.T @ (Av * (rate(I[:, v] + gv, v) - R[:, v])).T).T) / F  # [F, victim cells]
+            rem = np.asarray((P.T @ (Av * (rate(np.maximum(I[:, v] - gv, 0.0), v) - R[:, v])).T).T) / F
+            base = _cell_utility(inst, uc, sc[uc], alpha)
+            c = np.array([g[l]])
+            own = R[:, l] / F  # the link's service in each slot it may be lit in (its own interference unchanged)
+            u_c = _cell_utility(inst, c, sc[c], alpha)[0]
+            ok = ~A[:, l] & ~cell_lit[:, g[l]] & (used[:, inst.sat[l]] < B)
+            best, f_off, f_on = 1e-9 * max(1.0, abs(float(u_c))), None, None
+            if ok.any():  # light l in one more slot
+                d = (_cell_utility(inst, uc, sc[uc] + add, alpha) - base).sum(axis=1) \
+                    + _cell_utility(inst, c, sc[c] + own, alpha) - u_c
+                d[~ok] = -np.inf
+                k = int(np.argmax(d))
+                if d[k] > best:
+                    best, f_off, f_on = d[k], None, k
+            for f in np.flatnonzero(A[:, l]):
+                d0 = float((_cell_utility(inst, uc, sc[uc] + rem[f], alpha) - base).sum()
+                           + _cell_utility(inst, c, sc[c] - own[f], alpha)[0] - u_c)
+                if d0 > best:  # darken it in slot f
+                    best, f_off, f_on = d0, f, None
+                if ok.any():  # move it from slot f to another
+                    d = (_cell_utility(inst, uc, sc[uc] + rem[f] + add, alpha) - base).sum(axis=1) \
+                        + _cell_utility(inst, c, sc[c] - own[f] + own, alpha) - u_c
+                    d[~ok] = -np.inf
+                    k = int(np.argmax(d))
+                    if d[k] > best:
+                        best, f_off, f_on = d[k], f, k
+            for f, on in ((f_off, False), (f_on, True)):
+                if f is None:
+                    continue
+                I[f, v] = I[f, v] + gv if on else np.maximum(I[f, v] - gv, 0.0)
+                new = rate(I[f, v], v)
+                np.add.at(sc, g[v], A[f, v] * (new - R[f, v]) / F)
+                R[f, v] = new
+                A[f, l] = on
+                used[f, inst.sat[l]] += 1 if on else -1
+                cell_lit[f, g[l]] = on
+                sc[g[l]] += (1.0 if on else -1.0) * R[f, l] / F
+            if f_off is not None or f_on is not None:
+                made += 1
+        changes += made
+        if made == 0:
+            break
+    return A, changes
 
 
 def candidate_links(snap, serve: np.ndarray, cells: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -590,6 +706,11 @@ class ScaOptions:
     link_snr: str = _opt("centre", "The program's link SNR: centre = at the cell centre (as the gains are stored);"
                          " points = the effective SNR of the evaluator's mean SE over the cell's sample points"
                          " (point_snr, docs/MODEL.md).", choices=("centre", "points"))
+    polish_passes: int = _opt(0, "Passes of local search on the rounded frame with the exact per-slot objective"
+                              " (polish_frame: light, darken or move one link-slot at a time; docs/MODEL.md); 0: none.",
+                              lo=0, hi=50)
+    start_spread: float = _opt(0.0, "With candidates > 1: share of each cell's start shares moved onto its other candidate"
+                               " links, so that MM can move the cell (best_start, docs/MODEL.md); 0: none.", lo=0.0, hi=0.9)
     tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
                             " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
                             " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
@@ -618,7 +739,8 @@ class IlluminationScaPF:
         build_s = time.perf_counter() - t0
         res = solve_sca(inst, K=o.slot_types, solver=o.solver, max_rounds=o.max_rounds, tolerance=o.tolerance,
                         coupling_floor=o.coupling_floor, time_limit_s=o.time_limit_s, tie_break=o.tie_break,
-                        retry_solver=None if o.retry_solver == "none" else o.retry_solver, alpha=o.fairness_alpha)
+                        retry_solver=None if o.retry_solver == "none" else o.retry_solver, alpha=o.fairness_alpha,
+                        spread=o.start_spread)
         info = SolveInfo(solver=o.solver, status=res.status, compile_s=res.compile_s + build_s, solve_s=res.solve_s,
                          iterations=res.iterations, rounds=res.rounds, stop=res.stop)
         if res.x is None:
@@ -627,6 +749,8 @@ class IlluminationScaPF:
         # the frame of the association's links (as round robin's), whatever the candidates
         S = -(-frame_slots(snap, self.cfg, links if inst.primary is None else links[inst.primary]) // K)
         a_t = round_types(inst, res.x, S)
+        if o.polish_passes > 0:
+            a_t, _ = polish_frame(inst, a_t, o.fairness_alpha, o.polish_passes)
         alpha = np.zeros((K * S, snap.n_links), dtype=bool)
         alpha[:, links] = a_t
         status = res.status if res.stop != "solver" else f"optimal; round {res.rounds} {res.status}, earlier round kept"
@@ -647,6 +771,13 @@ class ScaAssocOptions(ScaOptions):
                          " cell's sample points (point_snr; measured: x1.02 the area traffic capacity and x1.07 the"
                          " 5th-percentile user rate of centre on a full-buffer snapshot, docs/MODEL.md); centre = at"
                          " the cell centre.", choices=("centre", "points"))
+    polish_passes: int = _opt(3, "Passes of local search on the rounded frame with the exact per-slot objective"
+                              " (polish_frame; measured on a full-buffer snapshot: x1.006 the area traffic capacity"
+                              " after 1 pass, x1.009 after 3 at fairness_alpha = 0.5, docs/MODEL.md); 0: none.", lo=0, hi=50)
+    start_spread: float = _opt(0.2, "Share of each cell's start shares moved onto its other candidate links, so that MM can"
+                               " move the cell to another satellite (best_start; measured on a full-buffer snapshot: 0.2"
+                               " x1.017 the area traffic capacity of 0, 0.4 x1.016, docs/MODEL.md); 0: none.",
+                               lo=0.0, hi=0.9)
 
 
 @register("illumination_sca_pf_assoc", ScaAssocOptions)

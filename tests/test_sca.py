@@ -264,6 +264,68 @@ def test_best_start_takes_the_highest_snr_candidates_when_they_are_better():
     assert np.array_equal(sca.best_start(worse, 1), sca.start_point(worse, 1))
 
 
+def test_start_point_with_six_types_lights_each_cell_in_every_type_of_its_colour():
+    inst = grouped_instance(1)  # colours 0, 1, 2 (cell % 3)
+    x6 = sca.start_point(dataclasses.replace(inst, primary=None, cell=None, weight=np.ones(inst.n),
+                                             demand_mbit=np.full(inst.n, np.inf), beams_per_sat=100), 6)
+    colour = np.asarray(inst.colour)
+    phase = np.arange(6)[None, :] % 3 == colour[:, None]
+    assert np.all(x6[phase] == pytest.approx(0.98)) and np.all(x6[~phase] == pytest.approx(0.02))
+    # types not a multiple of the colours: the colour modulo K, as before
+    x2 = sca.start_point(dataclasses.replace(inst, primary=None, cell=None, weight=np.ones(inst.n),
+                                             demand_mbit=np.full(inst.n, np.inf), beams_per_sat=100), 2)
+    assert np.all(x2[np.arange(inst.n), colour % 2] == pytest.approx(0.98))
+
+
+def test_spread_start_lights_the_other_candidates_and_never_ends_below_the_start():
+    inst = grouped_instance(5)
+    ref = sca.best_start(inst, 3)
+    x = sca.best_start(inst, 3, spread=0.2)
+    lit_ok = inst.weight[inst.cell] > 0
+    dark = (ref.sum(axis=1) == 0) & lit_ok
+    assert dark.any() and np.all(x[dark].sum(axis=1) > 0)  # every weighted cell's other link gets a share
+    # a cell's shares are moved, never created: per cell and type at most the start's (the beam budget scales down)
+    for k in range(3):
+        assert np.all(inst.per_cell(x[:, k]) <= inst.per_cell(ref[:, k]) + 1e-12)
+    # one round from a start 90 % spread does not climb back above the unspread start: that start is kept
+    res = sca.solve_sca(inst, K=3, max_rounds=1, spread=0.9, coupling_floor=0.0)
+    assert "start kept" in res.stop and np.array_equal(res.x, ref)
+    assert res.phi == pytest.approx(sca.pf_value(inst, ref))
+    assert res.phi > sca.pf_value(inst, sca.best_start(inst, 3, spread=0.9))
+
+
+def test_polish_turns_a_co_lit_frame_into_the_alternation_and_lights_an_idle_beam():
+    # pair(): co-lit in both slots each cell gets log2(31/16) = 0.954; darkening one beam per slot (alternation)
+    # gives each log2(16) / 2 = 2: hand optimum Phi = 2 log 2, reached from the co-lit frame by two darkenings
+    inst = pair()
+    A, changes = sca.polish_frame(inst, np.ones((2, 2), dtype=bool), passes=5)
+    assert changes == 2 and np.array_equal(A.sum(axis=1), [1, 1]) and np.array_equal(A.sum(axis=0), [1, 1])
+    assert sca.pf_value(inst, A.T) == pytest.approx(2 * np.log(2.0), rel=1e-12)
+    # without coupling, a dark beam of a satellite with a cell to serve is lit: the frame fills up
+    free = pair(coupling=0.0)
+    A, changes = sca.polish_frame(free, np.array([[True, False], [False, False]]), passes=5)
+    assert A.all() and changes == 3
+    assert sca.pf_value(free, A.T) == pytest.approx(2 * np.log(4.0), rel=1e-12)
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10_000), alpha=st.sampled_from([1.0, 0.5, 0.0]))
+def test_polish_never_lowers_the_frame_value_and_keeps_its_constraints(seed, alpha):
+    inst = grouped_instance(seed % 11, n_cells=9, demand=bool(seed % 2))
+    rng = np.random.default_rng(seed)
+    x = sca.feasible(inst, rng.uniform(0, 1, (inst.n, 3)) * (inst.weight[inst.cell] > 0)[:, None])
+    A = sca.round_types(inst, x, 3)
+    A2, changes = sca.polish_frame(inst, A, alpha, passes=50)
+    before, after = sca.fair_value(inst, A.T, alpha), sca.fair_value(inst, A2.T, alpha)
+    assert after >= before - 1e-9 * abs(before)
+    assert (changes > 0) == (not np.array_equal(A, A2))
+    for f in range(A2.shape[0]):
+        assert np.bincount(inst.sat[A2[f]], minlength=3).max(initial=0) <= inst.beams_per_sat
+        assert np.bincount(inst.cell[A2[f]], minlength=inst.n_cells).max(initial=0) <= 1
+    assert not A2[:, inst.weight[inst.cell] == 0].any()  # cells without UEs stay dark
+    assert sca.polish_frame(inst, A2, alpha, passes=1)[1] == 0  # converged: a further pass finds nothing
+
+
 def test_grouped_mm_is_monotone_and_rounding_keeps_one_link_per_cell_and_slot():
     inst = grouped_instance(5)
     res = sca.solve_sca(inst, K=3, max_rounds=30, tolerance=1e-4, coupling_floor=0.0)
