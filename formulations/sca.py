@@ -375,8 +375,9 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
     exactly, after ``feasible``); a round ending "optimal_inaccurate" with a point is accepted on that
     test too (status "optimal; N rounds optimal_inaccurate, verified"); any other status ends the loop
     with the last accepted point (none accepted: x None, the caller falls back). With ``retry_solver``, a
-    first round that ``solver`` cannot solve is solved again by it (the same surrogate; its point passes
-    the same test), before falling back. ``alpha`` < 1 maximises the alpha-fair objective (fair_value) instead of
+    round that ``solver`` cannot solve is solved again by it (the same surrogate; its point passes the same
+    test) before the loop ends (measured: Clarabel failed round 3 of a full-buffer snapshot of
+    illumination_sca_pf_assoc, whose spread start needs 7 rounds). ``alpha`` < 1 maximises the alpha-fair objective (fair_value) instead of
     Phi: each round is the PF surrogate with the weights of fair_weights at the current point, a minoriser of the
     alpha-fair objective, so the same ascent and acceptance rules hold with fair_value in place of Phi."""
     t0 = time.perf_counter()
@@ -402,15 +403,15 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
         solve_s += out.solve_s
         iters += out.iterations
         usable = out.status == "optimal" or (out.status == "optimal_inaccurate" and xv.value is not None)
-        if not usable and accepted == 0 and retry_solver and retry_solver != solver \
-                and retry_solver in installed_solvers():
+        if not usable and retry_solver and retry_solver != solver and retry_solver in installed_solvers():
             first = out.status
             out = solve(prob, retry_solver, time_limit_s, settings=SOLVER_SETTINGS)
             compile_s += out.compile_s
             solve_s += out.solve_s
             iters += out.iterations
             usable = out.status == "optimal" or (out.status == "optimal_inaccurate" and xv.value is not None)
-            retried = f"{solver} {first.split(':')[0]}, retried with {retry_solver}: "
+            retried = ("" if accepted == 0 else f"round {rounds} ") + \
+                f"{solver} {first.split(':')[0]}, retried with {retry_solver}: "
         if not usable or xv.value is None:
             status, stop = out.status, "solver"
             break
@@ -693,8 +694,9 @@ class ScaOptions:
                                " cores, docs/MODEL.md).", "s", lo=0.0, lo_open=True)
     fallback: str = _opt("round_robin", "Baseline used when the first round fails or the solver is not installed.",
                          choices=("round_robin", "greedy"))
-    retry_solver: str = _opt("scs", "Solver that retries a first round the main solver cannot solve (the same surrogate;"
-                             " its point must raise Phi like any round's) before the fallback; none: no retry.",
+    retry_solver: str = _opt("scs", "Solver that retries a round the main solver cannot solve (the same surrogate; its"
+                             " point must raise Phi like any round's) before the loop ends (first round: before the"
+                             " fallback); none: no retry.",
                              choices=("scs", "clarabel", "none"))
     candidates: int = _opt(1, "Candidate links per cell the program may light: 1 = the association's serving link (the"
                            " heuristics' links); k > 1: up to k of the cell's candidate links on target satellites, the"
@@ -772,8 +774,9 @@ class ScaAssocOptions(ScaOptions):
                          " 5th-percentile user rate of centre on a full-buffer snapshot, docs/MODEL.md); centre = at"
                          " the cell centre.", choices=("centre", "points"))
     polish_passes: int = _opt(3, "Passes of local search on the rounded frame with the exact per-slot objective"
-                              " (polish_frame; measured on a full-buffer snapshot: x1.006 the area traffic capacity"
-                              " after 1 pass, x1.009 after 3 at fairness_alpha = 0.5, docs/MODEL.md); 0: none.", lo=0, hi=50)
+                              " (polish_frame; measured on a full-buffer snapshot at fairness_alpha = 0.5: x1.009 the area"
+                              " traffic capacity after 3 passes, x1.018 after 10, about 1 min per pass; docs/MODEL.md);"
+                              " 0: none.", lo=0, hi=50)
     start_spread: float = _opt(0.2, "Share of each cell's start shares moved onto its other candidate links, so that MM can"
                                " move the cell to another satellite (best_start; measured on a full-buffer snapshot: 0.2"
                                " x1.017 the area traffic capacity of 0, 0.4 x1.016, docs/MODEL.md); 0: none.",

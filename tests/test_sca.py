@@ -172,6 +172,30 @@ def test_a_failed_first_round_is_retried_with_the_retry_solver(monkeypatch):
     assert res.x is None and used == ["clarabel"]
 
 
+def test_a_failed_later_round_is_retried_too_and_the_rounds_go_on(monkeypatch):
+    """Clarabel failing round 2: SCS solves that surrogate, its point is accepted because it raises Phi, and
+    round 3 is Clarabel's again (the loop would otherwise end at round 1's point)."""
+    inst = random_instance(6)
+    real = sca.solve
+    used = []
+
+    def clarabel_fails_second(p, s, t, **kw):
+        used.append(s)
+        if s == "clarabel" and len(used) == 2:
+            return common.SolveOutcome("solver_error: Solver 'CLARABEL' failed", None, np.nan, 0.0, 0.0, 0.0, 0)
+        return real(p, s, t, **kw)
+
+    monkeypatch.setattr(sca, "solve", clarabel_fails_second)
+    res = sca.solve_sca(inst, K=3, max_rounds=3, tolerance=0.0, retry_solver="scs")
+    assert used == ["clarabel", "clarabel", "scs", "clarabel"] and res.rounds == 3
+    assert res.status.startswith("round 2 clarabel solver_error, retried with scs: ")
+    assert res.stop == "max_rounds" and len(res.history) == 3 and res.phi > res.history[0]
+    # without it the loop ends at round 1's point
+    used.clear()
+    res = sca.solve_sca(inst, K=3, max_rounds=3, tolerance=0.0, retry_solver=None)
+    assert used == ["clarabel", "clarabel"] and res.stop == "solver" and res.phi == res.history[0]
+
+
 # --- association-aware instances (ScaOptions.candidates > 1): several candidate links per cell ------------
 
 def shared_satellite(coupling=0.0):
