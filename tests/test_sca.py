@@ -148,20 +148,24 @@ def test_a_failed_first_round_returns_no_point(monkeypatch):
     assert res.x is None and res.status == "solver_error: x" and res.rounds == 1
 
 
+def clarabel_fails_at(call, used):
+    """sca.solve that records the solvers asked (``used``) and fails Clarabel's ``call``-th solve (1-based)."""
+    real = sca.solve
+
+    def solve(p, s, t, **kw):
+        used.append(s)
+        if s == "clarabel" and len(used) == call:
+            return common.SolveOutcome("solver_error: Solver 'CLARABEL' failed", None, np.nan, 0.0, 0.0, 0.0, 0)
+        return real(p, s, t, **kw)
+    return solve
+
+
 def test_a_failed_first_round_is_retried_with_the_retry_solver(monkeypatch):
     """Clarabel failing the first round: SCS solves the same surrogate (a real solve), and its point is
     accepted only because it raises Phi; later rounds stay with Clarabel."""
     inst = random_instance(6)
-    real = sca.solve
     used = []
-
-    def clarabel_fails_once(p, s, t, **kw):
-        used.append(s)
-        if s == "clarabel" and len(used) == 1:
-            return common.SolveOutcome("solver_error: Solver 'CLARABEL' failed", None, np.nan, 0.0, 0.0, 0.0, 0)
-        return real(p, s, t, **kw)
-
-    monkeypatch.setattr(sca, "solve", clarabel_fails_once)
+    monkeypatch.setattr(sca, "solve", clarabel_fails_at(1, used))
     res = sca.solve_sca(inst, K=3, max_rounds=3, tolerance=0.0, retry_solver="scs")
     assert used[:2] == ["clarabel", "scs"] and set(used[2:]) <= {"clarabel"}
     assert res.x is not None and res.phi > res.phi_start
@@ -176,16 +180,8 @@ def test_a_failed_later_round_is_retried_too_and_the_rounds_go_on(monkeypatch):
     """Clarabel failing round 2: SCS solves that surrogate, its point is accepted because it raises Phi, and
     round 3 is Clarabel's again (the loop would otherwise end at round 1's point)."""
     inst = random_instance(6)
-    real = sca.solve
     used = []
-
-    def clarabel_fails_second(p, s, t, **kw):
-        used.append(s)
-        if s == "clarabel" and len(used) == 2:
-            return common.SolveOutcome("solver_error: Solver 'CLARABEL' failed", None, np.nan, 0.0, 0.0, 0.0, 0)
-        return real(p, s, t, **kw)
-
-    monkeypatch.setattr(sca, "solve", clarabel_fails_second)
+    monkeypatch.setattr(sca, "solve", clarabel_fails_at(2, used))
     res = sca.solve_sca(inst, K=3, max_rounds=3, tolerance=0.0, retry_solver="scs")
     assert used == ["clarabel", "clarabel", "scs", "clarabel"] and res.rounds == 3
     assert res.status.startswith("round 2 clarabel solver_error, retried with scs: ")
