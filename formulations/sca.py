@@ -779,7 +779,8 @@ class ScaAssocOptions(ScaOptions):
                               " 0: none.", lo=0, hi=50)
     start_spread: float = _opt(0.2, "Share of each cell's start shares moved onto its other candidate links, so that MM can"
                                " move the cell to another satellite (best_start; measured on a full-buffer snapshot: 0.2"
-                               " x1.017 the area traffic capacity of 0, 0.4 x1.016, docs/MODEL.md); 0: none.",
+                               " x1.010 the area traffic capacity of no spread, both run until the tolerance stops them;"
+                               " 0.4 x1.008; docs/MODEL.md); 0: none.",
                                lo=0.0, hi=0.9)
 
 
