@@ -250,15 +250,20 @@ def best_start(inst: SinrInstance, K: int, tie_break: float = 0.0, alpha: float 
         return x_a
     x_b = start_point(dataclasses.replace(inst, primary=highest_snr_links(inst)), K)
     x = x_b if fair_value(inst, x_b, alpha, tie_break) > fair_value(inst, x_a, alpha, tie_break) else x_a
-    if spread > 0:
-        g = inst.groups
-        tot = np.zeros((inst.n_cells, K))
-        np.add.at(tot, g, x)
-        others = np.bincount(g, minlength=inst.n_cells)[g] - 1  # the cell's other links
-        lit = x.sum(axis=1) > 0
-        keep = np.where(others > 0, 1.0 - spread, 1.0)[:, None]
-        x = feasible(inst, np.where(lit[:, None], x * keep, tot[g] * spread / np.maximum(others, 1)[:, None]))
-    return x
+    return spread_start(inst, x, spread)
+
+
+def spread_start(inst: SinrInstance, x: np.ndarray, spread: float) -> np.ndarray:
+    """x with a share ``spread`` of each cell's shares moved, evenly, onto its other (dark) links (best_start)."""
+    if spread <= 0 or inst.cell is None:
+        return x
+    g = inst.groups
+    tot = np.zeros((inst.n_cells, x.shape[1]))
+    np.add.at(tot, g, x)
+    others = np.bincount(g, minlength=inst.n_cells)[g] - 1  # the cell's other links
+    lit = x.sum(axis=1) > 0
+    keep = np.where(others > 0, 1.0 - spread, 1.0)[:, None]
+    return feasible(inst, np.where(lit[:, None], x * keep, tot[g] * spread / np.maximum(others, 1)[:, None]))
 
 
 def split_coupling(inst: SinrInstance, coupling_floor: float) -> tuple[sp.csr_matrix, sp.csr_matrix]:
@@ -383,11 +388,13 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
     t0 = time.perf_counter()
     strong, weak = split_coupling(inst, coupling_floor)
     compile_s = time.perf_counter() - t0
-    start = best_start(inst, K, tie_break, alpha, spread) if x0 is None else np.asarray(x0, dtype=float)
+    # a spread start sits below the unspread one (ref); the result is never worse than that (nor than round robin's)
+    ref = best_start(inst, K, tie_break, alpha) if x0 is None else None
+    start = spread_start(inst, ref, spread) if x0 is None else np.asarray(x0, dtype=float)
+    if start is ref:
+        ref = None  # no spread: nothing to keep apart
     x, phi = start, fair_value(inst, start, alpha, tie_break)
     phi_start = phi
-    # a spread start sits below the unspread one; the result is never worse than that (nor than round robin's)
-    ref = best_start(inst, K, tie_break, alpha) if x0 is None and spread > 0 and inst.primary is not None else None
     hist, solve_s, iters, status, stop, rounds, accepted, inexact = [], 0.0, 0, "optimal", "max_rounds", 0, 0, 0
     retried = ""
     W = max(inst.weight.sum(), 1e-300)
@@ -433,8 +440,9 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
         if gain < np.log1p(tolerance):
             stop = "tolerance"
             break
-    if ref is not None and x is not None and fair_value(inst, ref, alpha, tie_break) > phi:
-        x, phi, stop = ref, fair_value(inst, ref, alpha, tie_break), stop + "; start kept"
+    phi_ref = -np.inf if ref is None else fair_value(inst, ref, alpha, tie_break)
+    if x is not None and phi_ref > phi:
+        x, phi, stop = ref, phi_ref, stop + "; start kept"
     if inexact and status == "optimal":
         status = f"optimal; {inexact} rounds optimal_inaccurate, verified"
     status = retried + status
