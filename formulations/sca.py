@@ -520,19 +520,37 @@ def _cell_utility(inst: SinrInstance, cells: np.ndarray, s: np.ndarray, alpha: f
     return w * np.log(s) if alpha >= 1.0 else w ** alpha * s ** (1.0 - alpha) / (1.0 - alpha)
 
 
-def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, passes: int = 3) -> tuple[np.ndarray, int]:
+def _cell_marginal(inst: SinrInstance, cells: np.ndarray, s: np.ndarray, alpha: float) -> np.ndarray:
+    """d/ds of each cell's term of fair_value (_cell_utility) at service s: 0 at or above the demand cap."""
+    w = inst.weight[cells]
+    d = w / np.maximum(s, 1e-12) if alpha >= 1.0 else w ** alpha * np.maximum(s, 1e-12) ** (-alpha)
+    return np.where(s >= inst.demand_mbit[cells], 0.0, d)
+
+
+def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, passes: int = 3,
+                 exact_floor: float = 0.01, refresh: int = 200) -> tuple[np.ndarray, int]:
     """Local search on a rounded frame [F, n] (bool) with the exact per-slot objective (fair_value of the binary
     frame, the value round_types' frame is reported with): a pass visits every link of a weighted cell and makes
     its best single change, if it raises the objective: light it in one more slot, darken it in one of its slots,
-    or move it from one of its slots to another, within the beam budget and one link per cell and slot. A change
-    touches two slots, so its value is computed from the link's victims only (its coupling row) and the state
-    (interference, rates, cells' service) is updated in place; the pass ends with a full recomputation. Returns the
-    frame and the number of changes. Why: the relaxation averages the interference over a slot type, so it
-    leaves beams dark that are worth lighting in the slots where they disturb least (measured on a full-buffer
-    snapshot: a pass lights about 590 more beam-slots of the 38,000; docs/MODEL.md)."""
+    or move it from one of its slots to another, within the beam budget and one link per cell and slot. Ends
+    after ``passes`` passes or the first pass without a change (converged). Returns the frame and the number of
+    changes. Why: the relaxation averages the interference over a slot type, so it leaves beams dark that are
+    worth lighting in the slots where they disturb least (docs/MODEL.md).
+
+    The moves are screened, then checked. Screening: the victims a link's beam reaches with a coupling of at
+    least ``exact_floor`` (interference over noise; 0.01 keeps about 170 victims per link and 97 % of the
+    interference on the reference snapshot) get their exact rates in every slot; the weak rest enter to first
+    order, through their rates' slope in interference and their cells' marginal utility, taken at the start of
+    the pass and refreshed every ``refresh`` changes. Check: the best screened move is applied only if its exact
+    change of the objective, over all of the link's victims in the one or two slots it touches, is positive; so
+    no change lowers the objective whatever the floor (exact_floor = inf screens every victim to first order,
+    0 screens exactly). State (interference, rates, cells' service) is updated in place; each pass starts from a
+    full recomputation. On the reference snapshot the screened pass is 15 times faster than the exact one
+    (strong and weak victims over all slots), with the same frame value to 1e-6 after 10 passes."""
     A = np.asarray(frame, dtype=bool).copy()
     F, n = A.shape
     G = inst.coupling.tocsr()
+    strong, weak = split_coupling(inst, exact_floor)
     g = inst.groups
     B = inst.beams_per_sat
     n_sat = int(inst.sat.max(initial=-1)) + 1
@@ -540,6 +558,11 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
 
     def rate(i, links):  # Mbit per unit of slot share of the links at interference i
         return inst.mbit_per_se * se_of(inst, inst.snr[links] / (1.0 + i))
+
+    def rate_slope(i):  # d rate / d interference of every link at interference i [F, n] (0 where SE is capped)
+        sinr = inst.snr / (1.0 + i)
+        free = inst.se_alpha * np.log2(1.0 + sinr) < inst.se_max
+        return np.where(free, -inst.mbit_per_se * inst.se_alpha / np.log(2.0) * sinr / ((1.0 + sinr) * (1.0 + i)), 0.0)
 
     changes = 0
     for _ in range(passes):
@@ -550,10 +573,16 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
         cell_lit = np.zeros((F, C), dtype=bool)
         for f in range(F):
             cell_lit[f, g[A[f]]] = True
+
+        def weak_term():  # [F, n]: first-order change of the objective if a link's beam reached its weak victims
+            m = A * rate_slope(I) * _cell_marginal(inst, g, sc[g], alpha)[None, :] / F
+            return np.asarray(weak @ m.T).T
+
+        W = weak_term()
         made = 0
         for l in np.flatnonzero(inst.weight[g] > 0):
-            a, b = G.indptr[l], G.indptr[l + 1]
-            v, gv = G.indices[a:b], G.data[a:b]
+            a, b = strong.indptr[l], strong.indptr[l + 1]
+            v, gv = strong.indices[a:b], strong.data[a:b]
             uc, inv = np.unique(g[v], return_inverse=True)
             P = sp.csr_matrix((np.ones(v.size), (np.arange(v.size), inv)), shape=(v.size, uc.size))
             Av = A[:, v]
@@ -563,40 +592,54 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
             c = np.array([g[l]])
             own = R[:, l] / F  # the link's service in each slot it may be lit in (its own interference unchanged)
             u_c = _cell_utility(inst, c, sc[c], alpha)[0]
+            w = W[:, l]
             ok = ~A[:, l] & ~cell_lit[:, g[l]] & (used[:, inst.sat[l]] < B)
-            best, f_off, f_on = 1e-9 * max(1.0, abs(float(u_c))), None, None
+            tol = 1e-9 * max(1.0, abs(float(u_c)))
+            best, f_off, f_on = tol, None, None
             if ok.any():  # light l in one more slot
                 d = (_cell_utility(inst, uc, sc[uc] + add, alpha) - base).sum(axis=1) \
-                    + _cell_utility(inst, c, sc[c] + own, alpha) - u_c
+                    + _cell_utility(inst, c, sc[c] + own, alpha) - u_c + w
                 d[~ok] = -np.inf
                 k = int(np.argmax(d))
                 if d[k] > best:
                     best, f_off, f_on = d[k], None, k
             for f in np.flatnonzero(A[:, l]):
                 d0 = float((_cell_utility(inst, uc, sc[uc] + rem[f], alpha) - base).sum()
-                           + _cell_utility(inst, c, sc[c] - own[f], alpha)[0] - u_c)
+                           + _cell_utility(inst, c, sc[c] - own[f], alpha)[0] - u_c - w[f])
                 if d0 > best:  # darken it in slot f
                     best, f_off, f_on = d0, f, None
                 if ok.any():  # move it from slot f to another
                     d = (_cell_utility(inst, uc, sc[uc] + rem[f] + add, alpha) - base).sum(axis=1) \
-                        + _cell_utility(inst, c, sc[c] - own[f] + own, alpha) - u_c
+                        + _cell_utility(inst, c, sc[c] - own[f] + own, alpha) - u_c + w - w[f]
                     d[~ok] = -np.inf
                     k = int(np.argmax(d))
                     if d[k] > best:
                         best, f_off, f_on = d[k], f, k
+            if f_off is None and f_on is None:
+                continue
+            a, b = G.indptr[l], G.indptr[l + 1]  # the check, over all of l's victims
+            va, ga = G.indices[a:b], G.data[a:b]
+            ds, after = np.zeros(C), {}
             for f, on in ((f_off, False), (f_on, True)):
-                if f is None:
-                    continue
-                I[f, v] = I[f, v] + gv if on else np.maximum(I[f, v] - gv, 0.0)
-                new = rate(I[f, v], v)
-                np.add.at(sc, g[v], A[f, v] * (new - R[f, v]) / F)
-                R[f, v] = new
+                if f is not None:
+                    i_f = I[f, va] + ga if on else np.maximum(I[f, va] - ga, 0.0)
+                    r_f = rate(i_f, va)
+                    np.add.at(ds, g[va], A[f, va] * (r_f - R[f, va]) / F)
+                    ds[g[l]] += (1.0 if on else -1.0) * R[f, l] / F
+                    after[f] = (on, i_f, r_f)
+            cells = np.flatnonzero(ds)
+            if not float((_cell_utility(inst, cells, sc[cells] + ds[cells], alpha)
+                          - _cell_utility(inst, cells, sc[cells], alpha)).sum()) > tol:
+                continue
+            for f, (on, i_f, r_f) in after.items():
+                I[f, va], R[f, va] = i_f, r_f
                 A[f, l] = on
                 used[f, inst.sat[l]] += 1 if on else -1
                 cell_lit[f, g[l]] = on
-                sc[g[l]] += (1.0 if on else -1.0) * R[f, l] / F
-            if f_off is not None or f_on is not None:
-                made += 1
+            sc += ds
+            made += 1
+            if made % refresh == 0:
+                W = weak_term()
         changes += made
         if made == 0:
             break
@@ -716,9 +759,9 @@ class ScaOptions:
     link_snr: str = _opt("centre", "The program's link SNR: centre = at the cell centre (as the gains are stored);"
                          " points = the effective SNR of the evaluator's mean SE over the cell's sample points"
                          " (point_snr, docs/MODEL.md).", choices=("centre", "points"))
-    polish_passes: int = _opt(0, "Passes of local search on the rounded frame with the exact per-slot objective"
-                              " (polish_frame: light, darken or move one link-slot at a time; docs/MODEL.md); 0: none.",
-                              lo=0, hi=50)
+    polish_passes: int = _opt(0, "Passes, at most, of local search on the rounded frame with the exact per-slot"
+                              " objective (polish_frame: light, darken or move one link-slot at a time; it stops at the"
+                              " first pass without a change; docs/MODEL.md); 0: none.", lo=0, hi=500)
     start_spread: float = _opt(0.0, "With candidates > 1: share of each cell's start shares moved onto its other candidate"
                                " links, so that MM can move the cell (best_start, docs/MODEL.md); 0: none.", lo=0.0, hi=0.9)
     tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
@@ -781,10 +824,10 @@ class ScaAssocOptions(ScaOptions):
                          " cell's sample points (point_snr; measured: x1.02 the area traffic capacity and x1.07 the"
                          " 5th-percentile user rate of centre on a full-buffer snapshot, docs/MODEL.md); centre = at"
                          " the cell centre.", choices=("centre", "points"))
-    polish_passes: int = _opt(3, "Passes of local search on the rounded frame with the exact per-slot objective"
-                              " (polish_frame; measured on a full-buffer snapshot at fairness_alpha = 0.5: x1.009 the area"
-                              " traffic capacity after 3 passes, x1.018 after 10, about 1 min per pass; docs/MODEL.md);"
-                              " 0: none.", lo=0, hi=50)
+    polish_passes: int = _opt(100, "Passes, at most, of local search on the rounded frame with the exact per-slot"
+                              " objective (polish_frame; it stops at the first pass without a change: measured on a"
+                              " full-buffer snapshot at fairness_alpha = 0.5, x1.023 the area traffic capacity after 34"
+                              " passes and 146 s, x1.018 after 10; docs/MODEL.md); 0: none.", lo=0, hi=500)
     start_spread: float = _opt(0.2, "Share of each cell's start shares moved onto its other candidate links, so that MM can"
                                " move the cell to another satellite (best_start; measured on a full-buffer snapshot: 0.2"
                                " x1.010 the area traffic capacity of no spread, both run until the tolerance stops them;"

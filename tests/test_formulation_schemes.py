@@ -145,7 +145,7 @@ def test_sca_assoc_scheme_chooses_links_one_per_cell_and_slot():
                                                             lon_min_deg=95.0, lon_max_deg=105.0))
     scene = snapshot.build_scene(cfg)
     snap = snapshot.build_snapshot(scene, orbits.ephemeris_from_config(cfg, 1), 0)
-    c = _with(cfg, "illumination_sca_pf_assoc", max_rounds=1)
+    c = _with(cfg, "illumination_sca_pf_assoc", max_rounds=1, polish_passes=1)  # the polish: tests/test_sca.py
     dec, _ = scheme.make("illumination_sca_pf_assoc", c).decide(snap, None)
     assert dec.info.status.startswith("optimal") and dec.info.rounds >= 1
     check_frame(snap, dec.alpha, strict=False)

@@ -328,14 +328,17 @@ def test_polish_turns_a_co_lit_frame_into_the_alternation_and_lights_an_idle_bea
     assert sca.pf_value(free, A.T) == pytest.approx(2 * np.log(4.0), rel=1e-12)
 
 
-@settings(max_examples=12, deadline=None)
-@given(seed=st.integers(0, 10_000), alpha=st.sampled_from([1.0, 0.5, 0.0]))
-def test_polish_never_lowers_the_frame_value_and_keeps_its_constraints(seed, alpha):
+@settings(max_examples=16, deadline=None)
+@given(seed=st.integers(0, 10_000), alpha=st.sampled_from([1.0, 0.5, 0.0]),
+       floor=st.sampled_from([0.0, 0.01, 0.5, np.inf]))
+def test_polish_never_lowers_the_frame_value_and_keeps_its_constraints(seed, alpha, floor):
+    # whatever the floor between exactly screened and linearised victims (0: all exact, inf: all first order),
+    # the exact check keeps every change an improvement
     inst = grouped_instance(seed % 11, n_cells=9, demand=bool(seed % 2))
     rng = np.random.default_rng(seed)
     x = sca.feasible(inst, rng.uniform(0, 1, (inst.n, 3)) * (inst.weight[inst.cell] > 0)[:, None])
     A = sca.round_types(inst, x, 3)
-    A2, changes = sca.polish_frame(inst, A, alpha, passes=50)
+    A2, changes = sca.polish_frame(inst, A, alpha, passes=50, exact_floor=floor, refresh=3)
     before, after = sca.fair_value(inst, A.T, alpha), sca.fair_value(inst, A2.T, alpha)
     assert after >= before - 1e-9 * abs(before)
     assert (changes > 0) == (not np.array_equal(A, A2))
@@ -343,7 +346,7 @@ def test_polish_never_lowers_the_frame_value_and_keeps_its_constraints(seed, alp
         assert np.bincount(inst.sat[A2[f]], minlength=3).max(initial=0) <= inst.beams_per_sat
         assert np.bincount(inst.cell[A2[f]], minlength=inst.n_cells).max(initial=0) <= 1
     assert not A2[:, inst.weight[inst.cell] == 0].any()  # cells without UEs stay dark
-    assert sca.polish_frame(inst, A2, alpha, passes=1)[1] == 0  # converged: a further pass finds nothing
+    assert sca.polish_frame(inst, A2, alpha, passes=1, exact_floor=floor)[1] == 0  # converged: a further pass finds nothing
 
 
 def test_grouped_mm_is_monotone_and_rounding_keeps_one_link_per_cell_and_slot():

@@ -160,6 +160,8 @@ def test_sweep_run_has_grid_columns_and_seed_confidence_intervals(tmp_path):
     import numpy as np
 
     text = (ROOT / "studies" / "sweep_seeds.toml").read_text().replace("[30, 50]", "[50]").replace("[1, 2, 3]", "[1, 2]")
+    # over a 10 x 10 deg part of the area (about 600 cells): what is tested is the sweep's bookkeeping
+    text += "\n[area]\nlat_min_deg = 28.0\nlat_max_deg = 38.0\nlon_min_deg = 95.0\nlon_max_deg = 105.0\n"
     study = tmp_path / "sweep.toml"
     study.write_text(text)
     r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--snapshots", "2", "--out",
