@@ -527,6 +527,31 @@ def _cell_marginal(inst: SinrInstance, cells: np.ndarray, s: np.ndarray, alpha: 
     return np.where(s >= inst.demand_mbit[cells], 0.0, d)
 
 
+def _rate_slope(inst: SinrInstance, i: np.ndarray) -> np.ndarray:
+    """d rate / d interference of every link [.., n] at interference i (Mbit per unit of slot share; 0 where the
+    SE is capped)."""
+    sinr = inst.snr / (1.0 + i)
+    free = inst.se_alpha * np.log2(1.0 + sinr) < inst.se_max
+    return np.where(free, -inst.mbit_per_se * inst.se_alpha / np.log(2.0) * sinr / ((1.0 + sinr) * (1.0 + i)), 0.0)
+
+
+def first_order_victim_gain(inst: SinrInstance, A: np.ndarray, coupling: sp.csr_matrix, alpha: float = 1.0,
+                            I: np.ndarray | None = None, sc: np.ndarray | None = None) -> np.ndarray:
+    """[F, n]: to first order, the change of fair_value of the binary frame A [F, n] if link l's beam, lit in
+    slot f, put ``coupling`` (rows: aggressor links) on the lit links it reaches: sum over victims v of
+    coupling[l, v] x d rate_v / dI x d U_cell(v) / ds / F. I [F, n] and sc [C] are the frame's interference and
+    cells' service (computed if not given)."""
+    F = A.shape[0]
+    g = inst.groups
+    if I is None:
+        I = interference(inst, A.T.astype(float)).T
+    if sc is None:
+        rate = inst.mbit_per_se * se_of(inst, inst.snr / (1.0 + I))
+        sc = inst.per_cell((A * rate).sum(axis=0) / F)
+    m = A * _rate_slope(inst, I) * _cell_marginal(inst, g, sc[g], alpha)[None, :] / F
+    return np.asarray(coupling @ m.T).T
+
+
 def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, passes: int = 3,
                  exact_floor: float = 0.01, refresh: int = 200) -> tuple[np.ndarray, int]:
     """Local search on a rounded frame [F, n] (bool) with the exact per-slot objective (fair_value of the binary
@@ -545,8 +570,8 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
     change of the objective, over all of the link's victims in the one or two slots it touches, is positive; so
     no change lowers the objective whatever the floor (exact_floor = inf screens every victim to first order,
     0 screens exactly). State (interference, rates, cells' service) is updated in place; each pass starts from a
-    full recomputation. On the reference snapshot the screened pass is 15 times faster than the exact one
-    (strong and weak victims over all slots), with the same frame value to 1e-6 after 10 passes."""
+    full recomputation. On the reference snapshot 3 screened passes take 16 s against 135 s for the exact search
+    (exact_floor = 0, every victim in every slot) and end at the same frame value to 1e-5 (docs/MODEL.md)."""
     A = np.asarray(frame, dtype=bool).copy()
     F, n = A.shape
     G = inst.coupling.tocsr()
@@ -559,11 +584,6 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
     def rate(i, links):  # Mbit per unit of slot share of the links at interference i
         return inst.mbit_per_se * se_of(inst, inst.snr[links] / (1.0 + i))
 
-    def rate_slope(i):  # d rate / d interference of every link at interference i [F, n] (0 where SE is capped)
-        sinr = inst.snr / (1.0 + i)
-        free = inst.se_alpha * np.log2(1.0 + sinr) < inst.se_max
-        return np.where(free, -inst.mbit_per_se * inst.se_alpha / np.log(2.0) * sinr / ((1.0 + sinr) * (1.0 + i)), 0.0)
-
     changes = 0
     for _ in range(passes):
         I = interference(inst, A.T.astype(float)).T  # [F, n]
@@ -574,11 +594,7 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
         for f in range(F):
             cell_lit[f, g[A[f]]] = True
 
-        def weak_term():  # [F, n]: first-order change of the objective if a link's beam reached its weak victims
-            m = A * rate_slope(I) * _cell_marginal(inst, g, sc[g], alpha)[None, :] / F
-            return np.asarray(weak @ m.T).T
-
-        W = weak_term()
+        W = first_order_victim_gain(inst, A, weak, alpha, I, sc)  # the weak victims' share of each move
         made = 0
         for l in np.flatnonzero(inst.weight[g] > 0):
             a, b = strong.indptr[l], strong.indptr[l + 1]
@@ -639,7 +655,7 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
             sc += ds
             made += 1
             if made % refresh == 0:
-                W = weak_term()
+                W = first_order_victim_gain(inst, A, weak, alpha, I, sc)
         changes += made
         if made == 0:
             break

@@ -349,6 +349,41 @@ def test_polish_never_lowers_the_frame_value_and_keeps_its_constraints(seed, alp
     assert sca.polish_frame(inst, A2, alpha, passes=1, exact_floor=floor)[1] == 0  # converged: a further pass finds nothing
 
 
+@pytest.mark.parametrize("alpha", [1.0, 0.5, 0.0])
+def test_first_order_victim_gain_matches_the_exact_change_for_weak_coupling(alpha):
+    # the polish's screen for weak victims: lighting a dark link l in slot f changes the objective by
+    # fair(B) - fair(A) (B = A + e_lf), of which fair'(B) - fair'(A) is l's own service, fair' having l's coupling
+    # row zeroed (l's own rate depends on its column only); to first order the rest, the victims' share, is
+    # first_order_victim_gain[f, l], its relative error shrinking in proportion to the coupling (measured: 0.9 %
+    # at a coupling of 0.01 x the toy's, 0.09 % at 0.001)
+    errs = []
+    for eps in (1e-2, 1e-3):
+        inst = grouped_instance(3, n_cells=9)
+        inst = dataclasses.replace(inst, coupling=sp.csr_matrix(inst.coupling * eps))
+        rng = np.random.default_rng(1)
+        x = sca.feasible(inst, rng.uniform(0, 1, (inst.n, 3)) * (inst.weight[inst.cell] > 0)[:, None])
+        A = sca.round_types(inst, x, 3)
+        W = sca.first_order_victim_gain(inst, A, inst.coupling.tocsr(), alpha)
+        checked = 0
+        for f, l in zip(*np.nonzero(~A)):
+            if A[f][inst.cell == inst.cell[l]].any() or inst.weight[inst.cell[l]] == 0:
+                continue
+            B = A.copy()
+            B[f, l] = True
+            G = inst.coupling.tolil()
+            G[l, :] = 0.0
+            own = dataclasses.replace(inst, coupling=G.tocsr())
+            exact = (sca.fair_value(inst, B.T, alpha) - sca.fair_value(inst, A.T, alpha)
+                     - sca.fair_value(own, B.T, alpha) + sca.fair_value(own, A.T, alpha))
+            if abs(exact) > 0:
+                errs.append((eps, abs(W[f, l] - exact) / abs(exact)))
+                checked += 1
+        assert checked >= 5
+    e2 = max(e for eps, e in errs if eps == 1e-2)
+    e3 = max(e for eps, e in errs if eps == 1e-3)
+    assert e3 < 2e-3 and e3 < e2 / 5
+
+
 def test_grouped_mm_is_monotone_and_rounding_keeps_one_link_per_cell_and_slot():
     inst = grouped_instance(5)
     res = sca.solve_sca(inst, K=3, max_rounds=30, tolerance=1e-4, coupling_floor=0.0)
