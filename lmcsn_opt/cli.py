@@ -159,6 +159,8 @@ def _prepare_run_dir(out, study, names, schemes, n, args) -> dict | None:
     --overwrite. Returns the manifest of the run found there, if any."""
     import shutil
 
+    from .runner import all_schemes
+
     if args.overwrite and args.resume:
         raise ConfigError("--overwrite", True, "not together with --resume (resume keeps a run; overwrite replaces it)")
     if out.exists() and not out.is_dir():
@@ -177,9 +179,12 @@ def _prepare_run_dir(out, study, names, schemes, n, args) -> dict | None:
             raise ConfigError("--resume", str(out), "a run directory with a readable manifest.json")
         if old.get("study_sha256") != study.sha256:
             raise ConfigError("--resume", str(out), "a run of the same study: the study file changed since the run began")
-        if old.get("schemes") != schemes or old.get("scenarios") != names or old.get("snapshots_requested") != n:
+        same = (old.get("schemes") == all_schemes(schemes) and old.get("schemes_by_scenario") == (
+            schemes if isinstance(schemes, dict) else None))
+        if not same or old.get("scenarios") != names or old.get("snapshots_requested") != n:
             raise ConfigError("--resume", str(out), f"the same scenarios, schemes and snapshots as the run "
-                              f"({old.get('scenarios')}, {old.get('schemes')}, {old.get('snapshots_requested')})")
+                              f"({old.get('scenarios')}, {old.get('schemes_by_scenario') or old.get('schemes')},"
+                              f" {old.get('snapshots_requested')})")
     elif not args.overwrite and out.is_dir():
         if old is None and any(out.iterdir()):
             raise ConfigError("--out", str(out), "a new or empty directory, or a run directory of this study (it holds"
@@ -209,13 +214,15 @@ def cmd_run(args) -> int:
     from pathlib import Path
 
     from . import __version__, memcheck, report, runner, snapshot, store
+    from .runner import all_schemes
     from .scheme import scheme_names
 
     study = load_study(args.study)
     names = list(study.scenarios) if args.scenario is None else study.select(args.scenario)
     first = study.scenario(names[0])
-    if args.schemes is None:
-        schemes = list(first.schemes.user_plane)
+    if args.schemes is None:  # each scenario's own schemes.user_plane (a scenario may set its own)
+        per = {name: list(study.scenario(name).schemes.user_plane) for name in names}
+        schemes = per[names[0]] if all(v == per[names[0]] for v in per.values()) else per
     else:
         schemes = [x.strip() for x in args.schemes.split(",") if x.strip()]
         known = scheme_names()
@@ -271,8 +278,9 @@ def cmd_run(args) -> int:
         (out / old_f).unlink(missing_ok=True)
     store.atomic_write_bytes(study_copy, Path(args.study).read_bytes())
     manifest = {"study_file": str(args.study), "study_sha256": study.sha256, "seed": first.study.seed,
-                "scenarios": names, "schemes": schemes, "control_plane": list(first.schemes.control_plane),
-                "snapshots_requested": n, "snapshots_done": {}, "workers": workers, "backend": args.backend,
+                "scenarios": names, "schemes": all_schemes(schemes),
+                "schemes_by_scenario": schemes if isinstance(schemes, dict) else None,
+                "control_plane": list(first.schemes.control_plane), "snapshots_requested": n, "snapshots_done": {}, "workers": workers, "backend": args.backend,
                 "package_version": __version__, "versions": store.versions(),
                 "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
     store.write_manifest(out, manifest)
@@ -317,7 +325,8 @@ def _results_command(args, manifest: dict) -> str:
     """The commands that regenerate a results page: the run's and this report's."""
     snaps = manifest.get("snapshots_requested") or {}
     n = sorted(set(snaps.values())) if isinstance(snaps, dict) else []
-    run = (f"lmcsn run {manifest.get('study_file', 'STUDY')} --schemes {','.join(manifest.get('schemes', []))}"
+    pick = "" if manifest.get("schemes_by_scenario") else f" --schemes {','.join(manifest.get('schemes', []))}"
+    run = (f"lmcsn run {manifest.get('study_file', 'STUDY')}{pick}"
            + (f" --snapshots {n[0]}" if len(n) == 1 else "") + f" --out {args.run_dir}")
     return f"{run}` then `lmcsn report {args.run_dir} --results {args.results}"
 
@@ -332,8 +341,9 @@ def cmd_report(args) -> int:
     m, study = results.read_run_dir(out)
     try:
         return_freed_memory()
-        files, rows, extras = report.regenerate(out, study, m["scenarios"], m["schemes"], m["snapshots_requested"],
-                                                results=args.results, command=_results_command(args, m))
+        files, rows, extras = report.regenerate(out, study, m["scenarios"], m.get("schemes_by_scenario") or m["schemes"],
+                                                m["snapshots_requested"], results=args.results,
+                                                command=_results_command(args, m))
     except FileNotFoundError as exc:
         raise ConfigError("RUN_DIR", str(out), f"a complete run store ({exc}); rerun with `lmcsn run ... --resume`") \
             from None

@@ -325,7 +325,9 @@ CONTROL_PLANE_SCHEMES = ("nearest", "ssb_plan_nearest")
 
 @dataclass(frozen=True)
 class SchemesSection:
-    user_plane: tuple = _opt(["round_robin"], "User-plane (beam illumination) schemes to run.", kind="list[str]",
+    user_plane: tuple = _opt(["round_robin"], "User-plane (beam illumination) schemes to run. A scenario may list"
+                             " its own ([scenarios.NAME.schemes]); `lmcsn run --schemes` runs one list in every"
+                             " scenario.", kind="list[str]",
                              item_choices=_user_plane_schemes)
     scheduler: str = _opt("proportional_fair", "Radio-resource scheduler inside a lit beam.",
                           choices=("proportional_fair",))

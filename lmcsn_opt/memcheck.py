@@ -425,7 +425,7 @@ def _process(base: Term, chains: list, build: tuple | None = None, keep: list = 
 
 def estimate_study(study, names: list, schemes: list, workers: int = 1, n_snapshots=None,
                    backend: str = "processes") -> MemoryEstimate:
-    """The estimate of `lmcsn run` of scenarios ``names`` of a study with user-plane ``schemes`` and
+    """The estimate of `lmcsn run` of scenarios ``names`` of a study with user-plane ``schemes`` (runner.schemes_of) and
     ``workers`` (the CLI's --workers); n_snapshots: int, {scenario: int} or None (time.n_snapshots)."""
     from . import pipeline, runner, traffic
 
@@ -434,11 +434,11 @@ def estimate_study(study, names: list, schemes: list, workers: int = 1, n_snapsh
             return n_snapshots[s]
         return n_snapshots if n_snapshots is not None else study.scenario(s).time.n_snapshots
 
-    schemes = list(schemes)
+    per = {s: runner.schemes_of(schemes, s) for s in names}  # one list, or a dict scenario -> list
     cfgs = {s: study.scenario(s) for s in names}
     cnt = {s: counts(cfgs[s], n_of(s)) for s in names}
     keys = {s: _keys(cfgs[s], cnt[s]) for s in names}
-    cvx = BASE_CVXPY if any(x in FORMULATIONS for x in schemes) else 0.0
+    cvx = BASE_CVXPY if any(x in FORMULATIONS for s in names for x in per[s]) else 0.0
     fixed = keys[names[0]]["fixed"]
     groups: dict = {}  # scenarios sharing a physical layer share its snapshots (runner.run_local)
     for s in names:
@@ -466,10 +466,10 @@ def estimate_study(study, names: list, schemes: list, workers: int = 1, n_snapsh
         procs["client and scheduler"] = [Term(*fixed, BASE_SINGLE + 40e6, "base, distributed")]
     elif workers <= 1:  # one process; the groups one after the other
         runs = [_process(Term(*fixed, BASE_SINGLE + cvx, "base"),
-                         [chain(s, schemes, cfgs[s].schemes.control_plane) for s in g], builds[g[0]]) for g in groups]
+                         [chain(s, per[s], cfgs[s].schemes.control_plane) for s in g], builds[g[0]]) for g in groups]
         procs["main"] = max(runs, key=_sum)
     else:  # pipeline.run_groups: per group a producer and its chain processes, at_once groups together
-        n_chains = max(sum(len(runner.chain_units(cfgs[s], schemes)) for s in g) for g in groups)
+        n_chains = max(sum(len(runner.chain_units(cfgs[s], per[s])) for s in g) for g in groups)
         at_once = min(len(groups), max(1, workers // n_chains))
         n_procs = max(1, workers // at_once) + pipeline.EXTRA_PROCS
         sims = []
@@ -502,7 +502,7 @@ def estimate_study(study, names: list, schemes: list, workers: int = 1, n_snapsh
     sim_total = sum(_sum(v) for v in procs.values())
     single = workers <= 1 and backend != "dask"
     base_report = BASE_REPORT + (BASE_REPORT_CVXPY if cvx else 0.0) if single else BASE_REPORT_PARENT
-    report = max((_report_terms(cnt[s], keys[s], schemes, base_report) for s in names), key=_sum)
+    report = max((_report_terms(cnt[s], keys[s], per[s], base_report) for s in names), key=_sum)
     if _sum(report) > sim_total:
         terms, phase, per_process = report, "report", {"report": _sum(report)}
     else:
@@ -597,7 +597,7 @@ def check(study, scenario_names, schemes, workers: int = 1, max_memory_gb: float
     """Estimate `lmcsn run` (estimate_study) and raise ConfigError when the estimated peak exceeds
     ``max_memory_gb`` (default: available_bytes()). The error names the dominant config key(s), the
     estimate (GB) and the limit. Returns the estimate when it fits."""
-    est = estimate_study(study, list(scenario_names), list(schemes), workers, n_snapshots, backend)
+    est = estimate_study(study, list(scenario_names), schemes, workers, n_snapshots, backend)
     limit = available_bytes() if max_memory_gb is None else max_memory_gb * GB
     if est.total_bytes <= limit:
         return est

@@ -248,12 +248,13 @@ def split_units(study, members: list, scheme_names: list, n_procs: int) -> list[
     """The chains of a group (runner.chain_units of each scenario), spread over at most ``n_procs``
     consumer processes; when there are more chains than processes, largest first (weight: UEs per
     cell) onto the least loaded process."""
-    from .runner import chain_units
+    from .runner import chain_units, schemes_of
 
     units = []
     for s in members:
         cfg = study.scenario(s)
-        units += [(float(cfg.traffic.ue_per_cell), (s, up, cp)) for up, cp in chain_units(cfg, scheme_names)]
+        units += [(float(cfg.traffic.ue_per_cell), (s, up, cp))
+                  for up, cp in chain_units(cfg, schemes_of(scheme_names, s))]
     n_procs = max(1, min(n_procs, len(units)))
     procs: list = [[0.0, []] for _ in range(n_procs)]
     for w, u in sorted(units, key=lambda x: -x[0]):
@@ -403,10 +404,10 @@ def run_groups(study_path, groups, scheme_names, n_snapshots, out_dir, resume, c
     """The physical-layer groups of a run: as many at a time as ``workers`` can keep busy (each gets an
     equal share of the workers, plus EXTRA_PROCS chain processes), the rest one after another."""
     from .config import load_study
-    from .runner import chain_units
+    from .runner import chain_units, schemes_of
 
     study = load_study(study_path)
-    n_chains = max(sum(len(chain_units(study.scenario(s), scheme_names)) for s in g) for g in groups)
+    n_chains = max(sum(len(chain_units(study.scenario(s), schemes_of(scheme_names, s))) for s in g) for g in groups)
     at_once = min(len(groups), max(1, workers // n_chains))
     procs = max(1, workers // at_once) + EXTRA_PROCS
     args = [(study_path, g, scheme_names, n_snapshots[g[0]], out_dir, resume, checkpoint_every, quiet, procs)

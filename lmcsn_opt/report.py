@@ -805,13 +805,15 @@ def run_info(out: Path, study=None, scenarios=None, schemes=None, n_snapshots=No
     """What summary.html's header shows, from the run's manifest.json (cli.cmd_run) and the study."""
     import json
 
+    from .runner import all_schemes
+
     try:
         m = json.loads((Path(out) / "manifest.json").read_text())
     except (OSError, ValueError):
         m = {}
     names = list(scenarios or m.get("scenarios") or [])
     info = {"study": "", "description": "", "study_file": m.get("study_file", ""), "seeds": [],
-            "scenarios": names, "schemes": list(schemes or m.get("schemes") or []),
+            "scenarios": names, "schemes": all_schemes(schemes) if schemes else list(m.get("schemes") or []),
             "control_plane": list(m.get("control_plane") or []),
             "snapshots": dict(n_snapshots or m.get("snapshots_requested") or {}),
             "package_version": m.get("package_version", ""), "versions": dict(m.get("versions") or {}),

@@ -334,6 +334,12 @@ class RunTables:
             self._ues[scenario] = traffic.drop_ues(self.scene(scenario))
         return self._ues[scenario]
 
+    def user_plane_schemes(self, scenario: str) -> list:
+        """The selected user-plane schemes that ran in ``scenario`` (the manifest's schemes_by_scenario, written
+        when the study's scenarios have schemes of their own)."""
+        per = (self.manifest.get("schemes_by_scenario") or {}).get(scenario)
+        return [x for x in self.schemes if per is None or x in per]
+
     def control_plane_schemes(self, scenario: str) -> list:
         return list(self.cfg(scenario).schemes.control_plane)
 
@@ -411,7 +417,7 @@ class RunTables:
             hot = np.zeros(nc, dtype=bool)
             hot[sc.hotspots] = True
             h3 = np.asarray(sc.cells, dtype=object)
-            for sch in self.schemes:
+            for sch in self.user_plane_schemes(scen):
                 for r in self.records(scen, sch, kpi.SnapshotRecord):
                     req, off = np.asarray(r.cell_required_bps, float), np.asarray(r.cell_offered_bps, float)
                     if r.ue_data_mask is not None:
@@ -435,7 +441,7 @@ class RunTables:
     def _build_ues(self):
         cols: dict = {}
         for scen in self.scenarios:
-            for sch in self.schemes:
+            for sch in self.user_plane_schemes(scen):
                 for r in self.records(scen, sch, kpi.SnapshotRecord):
                     n = np.size(r.ue_rate_bps)
                     if r.ue_data_mask is not None:

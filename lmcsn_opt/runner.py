@@ -376,6 +376,20 @@ class StoredChain:
                 "timings": t}
 
 
+def schemes_of(scheme_names, scenario: str) -> list:
+    """The user-plane schemes run in ``scenario``: ``scheme_names`` is one list for every scenario (`lmcsn run
+    --schemes`, or a study whose scenarios all have the same schemes.user_plane), or a dict scenario -> list
+    (each scenario's own schemes.user_plane; cli.run_schemes)."""
+    return list(scheme_names[scenario]) if isinstance(scheme_names, dict) else list(scheme_names)
+
+
+def all_schemes(scheme_names) -> list:
+    """Every user-plane scheme of a run (schemes_of), in order of first appearance."""
+    if isinstance(scheme_names, dict):
+        return list(dict.fromkeys(x for v in scheme_names.values() for x in v))
+    return list(scheme_names)
+
+
 def chain_units(cfg, scheme_names: list) -> list[tuple[list, list]]:
     """The finest split of a scenario into chains, as (user-plane schemes, control-plane schemes):
     one chain per user-plane scheme and one for all control-plane schemes."""
@@ -428,8 +442,8 @@ def dask_jobs(study, scenarios: list, scheme_names: list, n_snapshots: dict, out
     jobs = []
     for s in scenarios:
         cfg = study.scenario(s)
-        units = (chain_units(cfg, scheme_names) if n_workers > len(scenarios)
-                 else [(list(scheme_names), list(cfg.schemes.control_plane))])
+        units = (chain_units(cfg, schemes_of(scheme_names, s)) if n_workers > len(scenarios)
+                 else [(schemes_of(scheme_names, s), list(cfg.schemes.control_plane))])
         jobs += [(study_path, s, up, cp, n_snapshots[s], out_dir, resume, checkpoint_every, quiet) for up, cp in units]
     return jobs
 
@@ -469,8 +483,8 @@ def run_local(study_path: str, scenarios: list, scheme_names: list, n_snapshots:
     done = []
     for members in groups.values():
         n = n_snapshots[members[0]]
-        chains = [StoredChain(study_path, s, scheme_names, list(study.scenario(s).schemes.control_plane), n, out_dir,
-                              resume, checkpoint_every) for s in members]
+        chains = [StoredChain(study_path, s, schemes_of(scheme_names, s), list(study.scenario(s).schemes.control_plane),
+                              n, out_dir, resume, checkpoint_every) for s in members]
         done += _run_in_process(chains, n, ",".join(members), quiet)
     return done
 
@@ -498,7 +512,7 @@ def load_results(out_dir, study, scenarios: list, scheme_names: list, n_snapshot
         cfg = study.scenario(name)
         scene = snapshot.build_scene(cfg)
         runs, cps = [], []
-        for n in scheme_names:
+        for n in schemes_of(scheme_names, name):
             recs, extras = _load_records(store, out_dir, name, n, kpi.SnapshotRecord, n_snapshots[name])
             runs.append(SchemeRun(n, None, records=recs,
                                   solves=[{"snapshot": k, **e.get("solve", {})} for k, e in enumerate(extras)]))
