@@ -566,10 +566,10 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
     least ``exact_floor`` (interference over noise; 0.01 keeps about 170 victims per link and 97 % of the
     interference on the reference snapshot) get their exact rates in every slot; the weak rest enter to first
     order, through their rates' slope in interference and their cells' marginal utility, taken at the start of
-    the pass and refreshed every ``refresh`` changes. Check: the best screened move is applied only if its exact
-    change of the objective, over all of the link's victims in the one or two slots it touches, is positive; so
-    no change lowers the objective whatever the floor (exact_floor = inf screens every victim to first order,
-    0 screens exactly). State (interference, rates, cells' service) is updated in place; each pass starts from a
+    the pass and refreshed every ``refresh`` changes (0: never; first_order_victim_gain). Check: the best
+    screened move is applied only if its exact change of the objective, over all of the link's victims in the
+    one or two slots it touches, is positive; so no change lowers the objective whatever the floor
+    (exact_floor = inf screens every victim to first order, 0 screens exactly). State (interference, rates, cells' service) is updated in place; each pass starts from a
     full recomputation. On the reference snapshot 3 screened passes take 16 s against 135 s for the exact search
     (exact_floor = 0, every victim in every slot) and end at the same frame value to 1e-5 (docs/MODEL.md)."""
     A = np.asarray(frame, dtype=bool).copy()
@@ -654,7 +654,7 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
                 cell_lit[f, g[l]] = on
             sc += ds
             made += 1
-            if made % refresh == 0:
+            if refresh > 0 and made % refresh == 0:
                 W = first_order_victim_gain(inst, A, weak, alpha, I, sc)
         changes += made
         if made == 0:
