@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from lmcsn_opt import pipeline
+
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "studies" / "paper.toml"
 
@@ -75,23 +77,22 @@ def _our_processes(marker: str) -> list:
     return pids
 
 
-@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to find the children")
+@pytest.mark.skipif(not Path("/proc").is_dir() or not Path("/dev/shm").is_dir(),
+                    reason="needs /proc to find the children, /dev/shm to find the shared memory")
 def test_kill_pipeline_midway_leaves_no_process_or_shared_memory_and_resumes(reference, tmp_path):
-    shm_before = set(Path("/dev/shm").iterdir()) if Path("/dev/shm").is_dir() else set()
     p = _start_and_wait_for_records(tmp_path, "2", "ue300", 2)
     assert len(_our_processes(str(tmp_path))) >= 3  # the CLI, the snapshot producer, chain processes
+    slots = f"lm{p.pid}"  # pipeline.run_group names the run's slots lm<pid of the CLI><random>_<k>
+    assert pipeline.named_slots(slots)  # the run's snapshot slots, while it runs
     p.send_signal(signal.SIGKILL)  # the parent only: its children must notice and stop
     p.wait()
     t0 = time.time()
     while _our_processes(str(tmp_path)) and time.time() - t0 < 30:
         time.sleep(0.2)
     assert _our_processes(str(tmp_path)) == []
-    while time.time() - t0 < 30:  # the resource tracker unlinks the shared-memory slots
-        left = (set(Path("/dev/shm").iterdir()) if Path("/dev/shm").is_dir() else set()) - shm_before
-        if not any(x.name.startswith("psm_") for x in left):
-            break
+    while pipeline.named_slots(slots) and time.time() - t0 < 30:  # the resource tracker unlinks them
         time.sleep(0.2)
-    assert not any(x.name.startswith("psm_") for x in left)
+    assert pipeline.named_slots(slots) == set()
     assert json.loads((tmp_path / "manifest.json").read_text())["complete"] is False
     r = _run(tmp_path, "--workers", "2", "--resume")
     assert r.returncode == 0, r.stderr
