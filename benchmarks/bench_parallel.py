@@ -41,7 +41,7 @@ def _pool(n, workers):
 
     study = load_study(STUDY)
     names = list(study.scenarios)
-    schemes = list(study.scenario(names[0]).schemes.user_plane)
+    schemes = runner.study_schemes(study, names)
     out = tempfile.mkdtemp(prefix="lmcsn_bench_")
     jobs = runner.dask_jobs(study, names, schemes, {s: n for s in names}, out, False, 10, True, workers, str(STUDY))
     os.environ.update(runner.DASK_WORKER_ENV)  # inherited by the spawned workers, read at their start

@@ -78,14 +78,14 @@ def study_text(overrides: dict, base: Path = ROOT / "studies" / "paper.toml") ->
 
 def measure(overrides: dict, workers: int, snapshots: int, tmp: Path, name: str) -> dict:
     """Estimate and measured peak of one `lmcsn run` of the study with ``overrides``."""
-    from lmcsn_opt import memcheck
+    from lmcsn_opt import memcheck, runner
     from lmcsn_opt.config import parse_study
 
     path = tmp / f"{name}.toml"
     path.write_text(study_text(overrides))
     study = parse_study(path.read_text(), str(path))
     names = list(study.scenarios)
-    schemes = list(study.scenario(names[0]).schemes.user_plane)
+    schemes = runner.study_schemes(study, names)
     est = memcheck.estimate_study(study, names, schemes, workers, snapshots)
     cmd = [sys.executable, "-m", "lmcsn_opt.cli", "run", str(path), "--quiet", "--workers", str(workers),
            "--snapshots", str(snapshots), "--out", str(tmp / f"run_{name}_{workers}_{snapshots}")]

@@ -558,8 +558,8 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
     frame, the value round_types' frame is reported with): a pass visits every link of a weighted cell and makes
     its best single change, if it raises the objective: light it in one more slot, darken it in one of its slots,
     or move it from one of its slots to another, within the beam budget and one link per cell and slot. Ends
-    after ``passes`` passes or the first pass without a change (converged). Returns the frame and the number of
-    changes. Why: the relaxation averages the interference over a slot type, so it leaves beams dark that are
+    after ``passes`` passes or the first pass without a change (converged: no screened move passes its check;
+    an exact search, exact_floor = 0, may still find one). Returns the frame and the number of changes. Why: the relaxation averages the interference over a slot type, so it leaves beams dark that are
     worth lighting in the slots where they disturb least (docs/MODEL.md).
 
     The moves are screened, then checked. Screening: the victims a link's beam reaches with a coupling of at

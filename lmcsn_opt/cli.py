@@ -221,8 +221,7 @@ def cmd_run(args) -> int:
     names = list(study.scenarios) if args.scenario is None else study.select(args.scenario)
     first = study.scenario(names[0])
     if args.schemes is None:  # each scenario's own schemes.user_plane (a scenario may set its own)
-        per = {name: list(study.scenario(name).schemes.user_plane) for name in names}
-        schemes = per[names[0]] if all(v == per[names[0]] for v in per.values()) else per
+        schemes = runner.study_schemes(study, names)
     else:
         schemes = [x.strip() for x in args.schemes.split(",") if x.strip()]
         known = scheme_names()

@@ -383,6 +383,13 @@ def schemes_of(scheme_names, scenario: str) -> list:
     return list(scheme_names[scenario]) if isinstance(scheme_names, dict) else list(scheme_names)
 
 
+def study_schemes(study, names: list):
+    """The user-plane schemes of `lmcsn run` without --schemes (schemes_of): each scenario's schemes.user_plane,
+    as one list when they are all the same."""
+    per = {name: list(study.scenario(name).schemes.user_plane) for name in names}
+    return per[names[0]] if all(v == per[names[0]] for v in per.values()) else per
+
+
 def all_schemes(scheme_names) -> list:
     """Every user-plane scheme of a run (schemes_of), in order of first appearance."""
     if isinstance(scheme_names, dict):

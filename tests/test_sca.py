@@ -346,11 +346,11 @@ def test_polish_never_lowers_the_frame_value_and_keeps_its_constraints(seed, alp
         assert np.bincount(inst.sat[A2[f]], minlength=3).max(initial=0) <= inst.beams_per_sat
         assert np.bincount(inst.cell[A2[f]], minlength=inst.n_cells).max(initial=0) <= 1
     assert not A2[:, inst.weight[inst.cell] == 0].any()  # cells without UEs stay dark
-    assert sca.polish_frame(inst, A2, alpha, passes=1, exact_floor=floor)[1] == 0  # converged: a further pass finds nothing
+    assert sca.polish_frame(inst, A2, alpha, passes=1, exact_floor=floor)[1] == 0  # a further pass finds nothing
 
 
-@pytest.mark.parametrize("alpha", [1.0, 0.5, 0.0])
-def test_first_order_victim_gain_matches_the_exact_change_for_weak_coupling(alpha):
+@pytest.mark.parametrize("alpha,demand", [(1.0, False), (0.5, False), (0.0, False), (1.0, True), (0.5, True)])
+def test_first_order_victim_gain_matches_the_exact_change_for_weak_coupling(alpha, demand):
     # the polish's screen for weak victims: lighting a dark link l in slot f changes the objective by
     # fair(B) - fair(A) (B = A + e_lf), of which fair'(B) - fair'(A) is l's own service, fair' having l's coupling
     # row zeroed (l's own rate depends on its column only); to first order the rest, the victims' share, is
@@ -358,7 +358,7 @@ def test_first_order_victim_gain_matches_the_exact_change_for_weak_coupling(alph
     # at a coupling of 0.01 x the toy's, 0.09 % at 0.001)
     errs = []
     for eps in (1e-2, 1e-3):
-        inst = grouped_instance(3, n_cells=9)
+        inst = grouped_instance(3, n_cells=9, demand=demand)  # demand: some cells above their cap (no gain there)
         inst = dataclasses.replace(inst, coupling=sp.csr_matrix(inst.coupling * eps))
         rng = np.random.default_rng(1)
         x = sca.feasible(inst, rng.uniform(0, 1, (inst.n, 3)) * (inst.weight[inst.cell] > 0)[:, None])
@@ -375,7 +375,7 @@ def test_first_order_victim_gain_matches_the_exact_change_for_weak_coupling(alph
             own = dataclasses.replace(inst, coupling=G.tocsr())
             exact = (sca.fair_value(inst, B.T, alpha) - sca.fair_value(inst, A.T, alpha)
                      - sca.fair_value(own, B.T, alpha) + sca.fair_value(own, A.T, alpha))
-            if abs(exact) > 0:
+            if abs(exact) > 1e-12:  # a capped victim cell: no change but roundoff
                 errs.append((eps, abs(W[f, l] - exact) / abs(exact)))
                 checked += 1
         assert checked >= 5

@@ -1,6 +1,7 @@
 """Run store: kill and resume, corrupt records, workers, changed study, report from the store."""
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -82,17 +83,19 @@ def _our_processes(marker: str) -> list:
 def test_kill_pipeline_midway_leaves_no_process_or_shared_memory_and_resumes(reference, tmp_path):
     p = _start_and_wait_for_records(tmp_path, "2", "ue300", 2)
     assert len(_our_processes(str(tmp_path))) >= 3  # the CLI, the snapshot producer, chain processes
-    slots = f"lm{p.pid}"  # pipeline.run_group names the run's slots lm<pid of the CLI><random>_<k>
-    assert pipeline.named_slots(slots)  # the run's snapshot slots, while it runs
+    def slots():  # pipeline.run_group names the run's slots lm<pid of the CLI><6 hex>_<k>
+        return {x for x in pipeline.named_slots(f"lm{p.pid}") if re.fullmatch(rf"lm{p.pid}[0-9a-f]{{6}}_\d+", x)}
+
+    assert slots()  # the run's snapshot slots, while it runs
     p.send_signal(signal.SIGKILL)  # the parent only: its children must notice and stop
     p.wait()
     t0 = time.time()
     while _our_processes(str(tmp_path)) and time.time() - t0 < 30:
         time.sleep(0.2)
     assert _our_processes(str(tmp_path)) == []
-    while pipeline.named_slots(slots) and time.time() - t0 < 30:  # the resource tracker unlinks them
+    while slots() and time.time() - t0 < 30:  # the resource tracker unlinks them
         time.sleep(0.2)
-    assert pipeline.named_slots(slots) == set()
+    assert slots() == set()
     assert json.loads((tmp_path / "manifest.json").read_text())["complete"] is False
     r = _run(tmp_path, "--workers", "2", "--resume")
     assert r.returncode == 0, r.stderr
