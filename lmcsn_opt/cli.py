@@ -538,8 +538,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("study", help=study_help)
     r.add_argument("--scenario", default=None, help="one scenario, or every seed and grid point of a swept one"
                    " (default: all of the study)")
-    r.add_argument("--schemes", default=None, help="comma-separated user-plane schemes (default: the study's"
-                   " schemes.user_plane)")
+    r.add_argument("--schemes", default=None, help="comma-separated user-plane schemes, run in every scenario"
+                   " (default: each scenario's schemes.user_plane)")
     r.add_argument("--snapshots", type=int, default=None, help="snapshots per scenario (default: 30, or fewer"
                    " when time.n_snapshots is smaller)")
     r.add_argument("--out", default=None, help="run directory (default runs/STUDY_NAME); it must be new, empty or"
