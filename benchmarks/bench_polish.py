@@ -11,17 +11,18 @@ satellite, and polishing the frame").
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import warnings
 from pathlib import Path
 
-import numpy as np
-
-from lmcsn_opt import config, orbits, snapshot, traffic
 from lmcsn_opt.formulations import sca
 from lmcsn_opt.formulations.illumination import frame_slots
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _snapshot0 import first_snapshot  # noqa: E402
+
 SCENARIO = "full_buffer__seed=20241212"
 ALPHA = 0.5  # the study's fairness_alpha for illumination_sca_pf_assoc
 
@@ -29,12 +30,7 @@ ALPHA = 0.5  # the study's fairness_alpha for illumination_sca_pf_assoc
 def main(write: bool) -> None:
     warnings.filterwarnings("ignore")
     t_all = time.perf_counter()
-    cfg = config.load_study(ROOT / "studies" / "opt_vs_heuristics.toml").scenario(SCENARIO)
-    scene = snapshot.build_scene(cfg)
-    ues = traffic.drop_ues(scene)
-    req, _ = traffic.required_bits(cfg, ues, traffic.initial_state(ues, cfg, 0.0), 0, 0.0)
-    snap = snapshot.build_snapshot(scene, orbits.ephemeris_from_config(cfg, 1), 0).with_demand(
-        np.bincount(ues.cell, weights=req, minlength=scene.n_cells))
+    cfg, snap = first_snapshot(SCENARIO)
     inst, links = sca.sinr_instance(snap, cfg, 2, "points", 3)
     x = sca.best_start(inst, 3, alpha=ALPHA, spread=0.2)
     S = -(-frame_slots(snap, cfg, links[inst.primary]) // 3)
@@ -57,9 +53,6 @@ def main(write: bool) -> None:
         "| search | passes | changes | wall s | fair value | gain |", "|---|---|---|---|---|---|", *rows])
     print(text)
     if write:
-        import sys
-
-        sys.path.insert(0, str(ROOT / "benchmarks"))
         from _perfdoc import write_block
 
         write_block(ROOT, "bench_polish", text)

@@ -13,22 +13,16 @@ import time
 import warnings
 from pathlib import Path
 
-import numpy as np
-
-from lmcsn_opt import config, orbits, snapshot, traffic
 from lmcsn_opt.formulations import common, sca
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _snapshot0 import first_snapshot  # noqa: E402
 
 
 def main(scenario: str, deltas: list[float]) -> None:
     warnings.filterwarnings("ignore")
-    cfg = config.load_study(ROOT / "studies" / "opt_vs_heuristics.toml").scenario(scenario)
-    scene = snapshot.build_scene(cfg)
-    ues = traffic.drop_ues(scene)
-    req, _ = traffic.required_bits(cfg, ues, traffic.initial_state(ues, cfg, 0.0), 0, 0.0)
-    snap = snapshot.build_snapshot(scene, orbits.ephemeris_from_config(cfg, 1), 0).with_demand(
-        np.bincount(ues.cell, weights=req, minlength=scene.n_cells))
+    cfg, snap = first_snapshot(scenario)
     inst, _ = sca.sinr_instance(snap, cfg)
     x0 = sca.start_point(inst, 3)
     strong, weak = sca.split_coupling(inst, 0.02)
