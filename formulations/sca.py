@@ -546,8 +546,7 @@ def first_order_victim_gain(inst: SinrInstance, A: np.ndarray, coupling: sp.csr_
     if I is None:
         I = interference(inst, A.T.astype(float)).T
     if sc is None:
-        rate = inst.mbit_per_se * se_of(inst, inst.snr / (1.0 + I))
-        sc = inst.per_cell((A * rate).sum(axis=0) / F)
+        sc = served_mbit(inst, A.T.astype(float))
     m = A * _rate_slope(inst, I) * _cell_marginal(inst, g, sc[g], alpha)[None, :] / F
     return np.asarray(coupling @ m.T).T
 
