@@ -7,7 +7,8 @@ Each is run with `lmcsn run --quiet --snapshots N --workers W` (2 snapshots; wit
 below) into a temporary --out, and the whole process tree is polled every 50 ms (memcheck.peak_memory):
 the peak of its summed anonymous PSS (heap and shared-memory pages, each shared page split among the
 processes that map it, so the shared snapshot slots and the copy-on-write pages of the forked workers count
-once) is the measured peak; the tree's summed PSS and RSS (library pages included; RSS counts shared pages
+once) is the measured peak, or the run's own high-water mark where a poll missed a short peak (the peak RSS
+of the command, from wait4, less the largest file-backed RSS seen: the whole peak with one worker); the tree's summed PSS and RSS (library pages included; RSS counts shared pages
 in every process) are shown beside it.
 
     python benchmarks/memory_estimate.py            # print the table
@@ -96,7 +97,7 @@ def measure(overrides: dict, workers: int, snapshots: int, tmp: Path, name: str)
         raise RuntimeError(f"{' '.join(cmd)} exited with {m['rc']}: {log.read_text()[-2000:]}")
     k = est.counts[names[0]]
     return {"name": name, "workers": workers, "snapshots": snapshots, "estimate": est.total_bytes,
-            "measured": m["peak"], "pss": m["peak_pss"], "rss": m["peak_rss"], "wall_s": m["wall_s"],
+            "measured": m["peak"], "polled": m["peak_polled"], "hwm": m["peak_hwm"], "pss": m["peak_pss"], "rss": m["peak_rss"], "wall_s": m["wall_s"],
             "processes": m["processes"], "cells": k.n_cells, "ues": k.n_ues, "sats": k.n_sats,
             "drivers": est.drivers, "phase": est.phase}
 
@@ -130,7 +131,7 @@ def table(rows: list[dict]) -> str:
                    f" {r['pss'] / 1e6:.0f} | {r['rss'] / 1e6:.0f} | `{top[0]}` {top[2] / 1e6:.0f} MB |")
     ratios = [r["estimate"] / r["measured"] for r in rows if r["name"] in CASES]
     out += ["", f"Estimate / measured over the three study sizes (small, 2000 UEs per cell, 120 x 60 satellites):"
-            f" {min(ratios):.2f} to {max(ratios):.2f}; tests/test_memcheck.py holds them within a factor 1.3."]
+            f" {min(ratios):.2f} to {max(ratios):.2f}; tests/test_memcheck.py holds them within the factor 1.5 of issue 14."]
     return "\n".join(out)
 
 

@@ -676,23 +676,51 @@ def tree_memory(pid: int) -> dict:
     return tot
 
 
+def _rss_file_bytes(pid: int) -> int:
+    """RssFile of /proc/PID/status (resident pages of mapped files: libraries, code), 0 when unreadable."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("RssFile:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
 def peak_memory(argv: list, interval_s: float = 0.05, **popen) -> dict:
     """Run a command and poll its whole process tree every interval_s. Returns {rc, wall_s, peak, peak_pss,
-    peak_rss, processes}: the peaks over time of the tree's summed anonymous PSS (``peak``: heap and
+    peak_rss, peak_hwm, processes}: the peaks over time of the tree's summed anonymous PSS (heap and
     shared-memory pages, a page shared by k processes counting 1/k in each, so the shared-memory snapshot
     slots and the copy-on-write pages of forked workers count once: the memory the run takes from
     MemAvailable), of its summed PSS (the same with library and code pages) and of its summed RSS (which
-    counts shared pages in every process)."""
+    counts shared pages in every process).
+
+    A poll can miss a peak that lasts less than its interval (or longer, when the machine is loaded and the
+    poller waits for a core): the command's own high-water mark bounds it from below. The kernel keeps the
+    peak RSS of the process it started (ru_maxrss, from wait4); at that moment its anonymous memory was at
+    least that peak minus the largest file-backed RSS seen (``peak_hwm``). ``peak`` is the larger of the
+    polled peak and that bound, which is the whole peak for a one-process run (--workers 1) and a floor for
+    the parent alone otherwise."""
+    import os
     import subprocess
     import time
 
     t0 = time.perf_counter()
     p = subprocess.Popen(argv, **popen)
     peak = {"anon": 0, "pss": 0, "rss": 0, "processes": 0}
-    while p.poll() is None:
+    file_max = 0
+    while True:
+        pid, status, usage = os.wait4(p.pid, os.WNOHANG)
+        if pid == p.pid:
+            p.returncode = os.waitstatus_to_exitcode(status)
+            break
         m = tree_memory(p.pid)
         for k in peak:
             peak[k] = max(peak[k], m[k])
+        file_max = max(file_max, _rss_file_bytes(p.pid))
         time.sleep(interval_s)
-    return {"rc": p.returncode, "wall_s": time.perf_counter() - t0, "peak": peak["anon"], "peak_pss": peak["pss"],
-            "peak_rss": peak["rss"], "processes": peak["processes"]}
+    hwm = max(0, usage.ru_maxrss * 1024 - file_max)  # ru_maxrss in KiB on Linux
+    return {"rc": p.returncode, "wall_s": time.perf_counter() - t0, "peak": max(peak["anon"], hwm),
+            "peak_polled": peak["anon"], "peak_hwm": hwm, "peak_pss": peak["pss"], "peak_rss": peak["rss"],
+            "processes": peak["processes"]}
