@@ -114,29 +114,39 @@ def results_markdown(rows: list[dict], solve_rows: list[dict], command: str, fig
     return "\n".join(lines)
 
 
-def results_figure(path: Path, rows: list[dict]) -> None:
+def results_figure(path: Path, rows: list[dict]) -> dict:
+    """One panel per scenario: each scheme's area traffic capacity against its 5th-percentile user rate
+    with their intervals across seeds. A scheme keeps one marker and colour in every panel (scenarios may
+    list different schemes), and the legend names every scheme of the figure. Returns {scheme: (marker,
+    colour)}."""
     plt = _plt()
     agg = across_seeds(rows)
     bases = list(dict.fromkeys(k[0] for k in agg))
+    every = list(dict.fromkeys(k[1] for k in agg if k[2] == "area_traffic_capacity"))
+    style = {s: ("os^vD<>p*h"[i % 10], f"C{i % 10}") for i, s in enumerate(every)}
+    handles: dict = {}
     fig, axes = plt.subplots(1, len(bases), figsize=(4.2 * len(bases), 3.8), squeeze=False)
     for ax, base in zip(axes[0], bases):
-        schemes = list(dict.fromkeys(k[1] for k in agg if k[0] == base and k[2] == "area_traffic_capacity"))
-        for i, s in enumerate(schemes):
-            a = agg[(base, s, "area_traffic_capacity")]
+        for s in every:
+            a = agg.get((base, s, "area_traffic_capacity"))
             u = agg.get((base, s, "user_experienced_data_rate"))
-            if u is None:
+            if a is None or u is None:
                 continue
             xerr = None if not np.isfinite(u[1]) else [[u[0] - u[1]], [u[2] - u[0]]]
             yerr = None if not np.isfinite(a[1]) else [[a[0] - a[1]], [a[2] - a[0]]]
-            ax.errorbar([u[0]], [a[0]], xerr=xerr, yerr=yerr, fmt="os^vD<>p*h"[i % 10], capsize=3, label=s)
+            handles.setdefault(s, ax.errorbar([u[0]], [a[0]], xerr=xerr, yerr=yerr, fmt=style[s][0],
+                                              color=style[s][1], capsize=3, label=s))
         ax.set_title(base)
         ax.set_xlabel(f"5th-percentile user rate ({kpi.UNITS['user_experienced_data_rate']})")
         ax.set_ylabel(f"area traffic capacity p50 ({kpi.UNITS['area_traffic_capacity']})")
         ax.grid(alpha=0.3)
-    axes[0][-1].legend(fontsize=7, loc="best")
-    fig.tight_layout()
+    order = [s for s in every if s in handles]
+    fig.legend([handles[s] for s in order], order, fontsize=7, loc="lower center", ncol=min(len(order), 6),
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.06 * -(-len(order) // 6), 1, 1))
     _save(fig, path)
     plt.close(fig)
+    return {s: style[s] for s in order}
 
 
 def write_results(path: Path, rows: list[dict], solve_rows: list[dict], command: str) -> list[str]:
