@@ -7,8 +7,8 @@ Each is run with `lmcsn run --quiet --snapshots N --workers W` (2 snapshots; wit
 below) into a temporary --out, and the whole process tree is polled every 50 ms (memcheck.peak_memory):
 the peak of its summed anonymous PSS (heap and shared-memory pages, each shared page split among the
 processes that map it, so the shared snapshot slots and the copy-on-write pages of the forked workers count
-once) is the measured peak, or the run's own high-water mark where a poll missed a short peak (the peak RSS
-of the command, from wait4, less the largest file-backed RSS seen: the whole peak with one worker); the tree's summed PSS and RSS (library pages included; RSS counts shared pages
+once) is the measured peak, or the run's own high-water mark where a poll missed a short peak (its VmHWM,
+the peak RSS of the program, less the largest file-backed RSS seen: the whole peak with one worker); the tree's summed PSS and RSS (library pages included; RSS counts shared pages
 in every process) are shown beside it.
 
     python benchmarks/memory_estimate.py            # print the table

@@ -676,51 +676,52 @@ def tree_memory(pid: int) -> dict:
     return tot
 
 
-def _rss_file_bytes(pid: int) -> int:
-    """RssFile of /proc/PID/status (resident pages of mapped files: libraries, code), 0 when unreadable."""
+def _hwm_and_file_bytes(pid: int) -> tuple[int, int]:
+    """(VmHWM, RssFile) of /proc/PID/status: the peak RSS of the program the process runs now (its own
+    address space, not inherited through fork) and its resident pages of mapped files (libraries, code);
+    (0, 0) when unreadable."""
+    out = {"VmHWM": 0, "RssFile": 0}
     try:
         with open(f"/proc/{pid}/status") as f:
             for line in f:
-                if line.startswith("RssFile:"):
-                    return int(line.split()[1]) * 1024
+                name, _, rest = line.partition(":")
+                if name in out:
+                    out[name] = int(rest.split()[0]) * 1024
     except (OSError, ValueError, IndexError):
         pass
-    return 0
+    return out["VmHWM"], out["RssFile"]
 
 
 def peak_memory(argv: list, interval_s: float = 0.05, **popen) -> dict:
-    """Run a command and poll its whole process tree every interval_s. Returns {rc, wall_s, peak, peak_pss,
-    peak_rss, peak_hwm, processes}: the peaks over time of the tree's summed anonymous PSS (heap and
-    shared-memory pages, a page shared by k processes counting 1/k in each, so the shared-memory snapshot
-    slots and the copy-on-write pages of forked workers count once: the memory the run takes from
-    MemAvailable), of its summed PSS (the same with library and code pages) and of its summed RSS (which
-    counts shared pages in every process).
+    """Run a command and poll its whole process tree every interval_s. Returns {rc, wall_s, peak,
+    peak_polled, peak_hwm, peak_pss, peak_rss, processes}: the peaks over time of the tree's summed
+    anonymous PSS (``peak_polled``: heap and shared-memory pages, a page shared by k processes counting 1/k
+    in each, so the shared-memory snapshot slots and the copy-on-write pages of forked workers count once:
+    the memory the run takes from MemAvailable), of its summed PSS (the same with library and code pages)
+    and of its summed RSS (which counts shared pages in every process).
 
-    A poll can miss a peak that lasts less than its interval (or longer, when the machine is loaded and the
-    poller waits for a core): the command's own high-water mark bounds it from below. The kernel keeps the
-    peak RSS of the process it started (ru_maxrss, from wait4); at that moment its anonymous memory was at
-    least that peak minus the largest file-backed RSS seen (``peak_hwm``). ``peak`` is the larger of the
-    polled peak and that bound, which is the whole peak for a one-process run (--workers 1) and a floor for
-    the parent alone otherwise."""
-    import os
+    A poll can miss a peak shorter than its interval (or longer, when the machine is loaded and the poller
+    waits for a core); the kernel keeps the command's own high-water mark. The peak RSS of the program
+    (VmHWM, which each poll reads; wait4's ru_maxrss will not do, it carries the RSS of the process that
+    forked it) less the largest file-backed RSS seen bounds its anonymous memory at that peak from below
+    (``peak_hwm``). ``peak`` is the larger of the polled peak and that bound: the whole peak for a
+    one-process run (--workers 1) whose peak lies a poll before its exit, a floor for the parent alone
+    otherwise."""
     import subprocess
     import time
 
     t0 = time.perf_counter()
     p = subprocess.Popen(argv, **popen)
     peak = {"anon": 0, "pss": 0, "rss": 0, "processes": 0}
-    file_max = 0
-    while True:
-        pid, status, usage = os.wait4(p.pid, os.WNOHANG)
-        if pid == p.pid:
-            p.returncode = os.waitstatus_to_exitcode(status)
-            break
+    hwm_max = file_max = 0
+    while p.poll() is None:
         m = tree_memory(p.pid)
         for k in peak:
             peak[k] = max(peak[k], m[k])
-        file_max = max(file_max, _rss_file_bytes(p.pid))
+        hwm, rss_file = _hwm_and_file_bytes(p.pid)
+        hwm_max, file_max = max(hwm_max, hwm), max(file_max, rss_file)
         time.sleep(interval_s)
-    hwm = max(0, usage.ru_maxrss * 1024 - file_max)  # ru_maxrss in KiB on Linux
-    return {"rc": p.returncode, "wall_s": time.perf_counter() - t0, "peak": max(peak["anon"], hwm),
-            "peak_polled": peak["anon"], "peak_hwm": hwm, "peak_pss": peak["pss"], "peak_rss": peak["rss"],
+    bound = max(0, hwm_max - file_max)
+    return {"rc": p.returncode, "wall_s": time.perf_counter() - t0, "peak": max(peak["anon"], bound),
+            "peak_polled": peak["anon"], "peak_hwm": bound, "peak_pss": peak["pss"], "peak_rss": peak["rss"],
             "processes": peak["processes"]}

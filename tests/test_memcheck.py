@@ -126,15 +126,19 @@ def test_available_bytes_is_positive():
     assert memcheck.available_bytes() > 0
 
 
-def test_peak_memory_keeps_a_peak_shorter_than_its_poll(tmp_path):
-    """A child holding 200 MB for a moment between two polls (the first at its start, the next after its
-    exit): the polls see its interpreter only, the run's own high-water mark (peak RSS from wait4 less its
-    file pages) keeps the 200 MB; the exit code comes back."""
+def test_peak_memory_keeps_a_peak_shorter_than_its_poll():
+    """A child holding 200 MB for a moment between two polls (the first at its start, the next 0.7 s after
+    it freed them): the polls see its interpreter only, the program's own high-water mark (VmHWM less its
+    file pages) keeps the 200 MB; the exit code comes back. The test's own process may be large (a pytest
+    worker): the child's mark is its own, not inherited."""
     import sys
 
     code = ("import time; time.sleep(0.3); b = bytearray(200_000_000); b[::4096] = b'x' * len(b[::4096]); "
-            "del b; time.sleep(0.3); raise SystemExit(3)")
-    m = memcheck.peak_memory([sys.executable, "-c", code], interval_s=3.0)
+            "del b; time.sleep(2.0); raise SystemExit(3)")
+    ballast = bytearray(400_000_000)  # this process larger than the child's peak, as a pytest worker is
+    ballast[::4096] = b"x" * len(ballast[::4096])
+    m = memcheck.peak_memory([sys.executable, "-c", code], interval_s=1.0)
+    del ballast
     assert m["rc"] == 3
     assert m["peak_polled"] < 100e6, m  # the polls fell before and after it
     assert 200e6 <= m["peak_hwm"] < 260e6 and m["peak"] == m["peak_hwm"], m
