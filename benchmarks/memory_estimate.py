@@ -8,8 +8,9 @@ below) into a temporary --out, and the whole process tree is polled every 50 ms 
 the peak of its summed anonymous PSS (heap and shared-memory pages, each shared page split among the
 processes that map it, so the shared snapshot slots and the copy-on-write pages of the forked workers count
 once) is the measured peak, or the run's own high-water mark where a poll missed a short peak (its VmHWM,
-the peak RSS of the program, less the largest file-backed RSS seen: the whole peak with one worker); the tree's summed PSS and RSS (library pages included; RSS counts shared pages
-in every process) are shown beside it.
+the peak RSS of the program, less the largest file-backed RSS seen: the whole peak with one worker); the
+tree's summed PSS and RSS (library pages included; RSS counts shared pages in every process) are shown
+beside it.
 
     python benchmarks/memory_estimate.py            # print the table
     python benchmarks/memory_estimate.py --write    # and record it in docs/PERFORMANCE.md
@@ -97,7 +98,8 @@ def measure(overrides: dict, workers: int, snapshots: int, tmp: Path, name: str)
         raise RuntimeError(f"{' '.join(cmd)} exited with {m['rc']}: {log.read_text()[-2000:]}")
     k = est.counts[names[0]]
     return {"name": name, "workers": workers, "snapshots": snapshots, "estimate": est.total_bytes,
-            "measured": m["peak"], "polled": m["peak_polled"], "hwm": m["peak_hwm"], "pss": m["peak_pss"], "rss": m["peak_rss"], "wall_s": m["wall_s"],
+            "measured": m["peak"], "polled": m["peak_polled"], "hwm": m["peak_hwm"], "pss": m["peak_pss"],
+            "rss": m["peak_rss"], "wall_s": m["wall_s"],
             "processes": m["processes"], "cells": k.n_cells, "ues": k.n_ues, "sats": k.n_sats,
             "drivers": est.drivers, "phase": est.phase}
 

@@ -656,14 +656,8 @@ def process_memory(pid: int) -> dict:
         return out
     except (OSError, ValueError, IndexError):
         pass
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    out = dict.fromkeys(out, int(line.split()[1]) * 1024)
-    except OSError:
-        pass
-    return out
+    rss = _status_bytes(pid, "VmRSS")["VmRSS"]
+    return dict.fromkeys(out, rss)
 
 
 def tree_memory(pid: int) -> dict:
@@ -676,11 +670,9 @@ def tree_memory(pid: int) -> dict:
     return tot
 
 
-def _hwm_and_file_bytes(pid: int) -> tuple[int, int]:
-    """(VmHWM, RssFile) of /proc/PID/status: the peak RSS of the program the process runs now (its own
-    address space, not inherited through fork) and its resident pages of mapped files (libraries, code);
-    (0, 0) when unreadable."""
-    out = {"VmHWM": 0, "RssFile": 0}
+def _status_bytes(pid: int, *names: str) -> dict:
+    """Fields of /proc/PID/status given in kB (VmRSS, VmHWM, RssFile, ...) in bytes; 0 when unreadable."""
+    out = dict.fromkeys(names, 0)
     try:
         with open(f"/proc/{pid}/status") as f:
             for line in f:
@@ -689,7 +681,7 @@ def _hwm_and_file_bytes(pid: int) -> tuple[int, int]:
                     out[name] = int(rest.split()[0]) * 1024
     except (OSError, ValueError, IndexError):
         pass
-    return out["VmHWM"], out["RssFile"]
+    return out
 
 
 def peak_memory(argv: list, interval_s: float = 0.05, **popen) -> dict:
@@ -718,8 +710,8 @@ def peak_memory(argv: list, interval_s: float = 0.05, **popen) -> dict:
         m = tree_memory(p.pid)
         for k in peak:
             peak[k] = max(peak[k], m[k])
-        hwm, rss_file = _hwm_and_file_bytes(p.pid)
-        hwm_max, file_max = max(hwm_max, hwm), max(file_max, rss_file)
+        st = _status_bytes(p.pid, "VmHWM", "RssFile")  # VmHWM: the program's own peak RSS, never inherited
+        hwm_max, file_max = max(hwm_max, st["VmHWM"]), max(file_max, st["RssFile"])
         time.sleep(interval_s)
     bound = max(0, hwm_max - file_max)
     return {"rc": p.returncode, "wall_s": time.perf_counter() - t0, "peak": max(peak["anon"], bound),

@@ -48,6 +48,8 @@ def test_estimate_within_factor_1_3_of_measured_peak(tmp_path, name, workers, sn
     # constellation or the per-worker base): without it every case falls below 1 / 1.5 (0.28-0.33 measured)
     largest = max(b for _, _, b in r["drivers"])
     assert (r["estimate"] - largest) / r["measured"] < 1 / 1.5, (name, largest, r["measured"])
+    # and from above: an estimate counting its largest term twice falls outside the band too
+    assert (r["estimate"] + largest) / r["measured"] > 1.5, (name, largest, r["measured"])
 
 
 @pytest.mark.parametrize("name", ["ues", "sats"])
@@ -65,6 +67,8 @@ def test_estimate_tracks_what_a_bigger_study_adds(tmp_path, name):
     key, _, big_b = max((d for d in big["drivers"] if d[0] != "--workers"), key=lambda d: d[2])
     small_b = next((b for k, _, b in small["drivers"] if k == key), 0.0)
     assert (grown_est - (big_b - small_b)) / grown_meas < 1 / 1.2, (name, key, big_b, small_b, grown_meas)
+    # and one counting the key's growth twice fails the upper side
+    assert (grown_est + (big_b - small_b)) / grown_meas > 1.75, (name, key, big_b, small_b, grown_meas)
 
 
 def test_the_three_sizes_are_driven_by_different_keys():

@@ -44,14 +44,9 @@ def test_solver_table_medians_and_gap():
     assert "| Area traffic capacity (full buffer) | p50 | u | 5.5 [" in md
 
 
-def test_figure_keeps_each_scheme_one_style_and_names_every_scheme(tmp_path):
+def test_figure_keeps_each_scheme_one_style_and_names_every_scheme(tmp_path, monkeypatch):
     """Scenarios that list different schemes (full_buffer has one more here): every scheme keeps its
     marker and colour across the panels and the figure's legend names each one, the extra one too."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     def hot(r, scheme=None):
         return dict(r, base="hotspot_load", scenario=r["scenario"].replace("full_buffer", "hotspot_load"),
                     scheme=scheme or r["scheme"])
@@ -60,19 +55,16 @@ def test_figure_keeps_each_scheme_one_style_and_names_every_scheme(tmp_path):
     rows = full + [hot(r) for r in full if r["scheme"] == "illumination_sca_pf"]  # first in its panel
     rows += [hot(r, "bandwidth_pf") for r in full if r["scheme"] == "round_robin"]
     drawn = {}
-    real_savefig = plt.Figure.savefig
+    save = results._save
 
-    def spy(fig, *a, **k):
+    def spy(fig, path):  # what the figure holds when it is written
         drawn["legend"] = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
         drawn["panels"] = [{c.get_label(): (c.lines[0].get_marker(), c.lines[0].get_color()) for c in ax.containers}
                            for ax in fig.axes]
-        return real_savefig(fig, *a, **k)
+        save(fig, path)
 
-    plt.Figure.savefig = spy
-    try:
-        style = results.results_figure(tmp_path / "f.png", rows)
-    finally:
-        plt.Figure.savefig = real_savefig
+    monkeypatch.setattr(results, "_save", spy)
+    style = results.results_figure(tmp_path / "f.png", rows)
     assert (tmp_path / "f.png").stat().st_size > 5_000
     assert sorted(drawn["legend"]) == sorted(style) == ["bandwidth_pf", "illumination_sca_pf", "round_robin"]
     p_full, p_hot = drawn["panels"]
