@@ -348,8 +348,8 @@ def kpis_latex(rows: list[dict], extras: dict | None = None, env: str = "table",
     return "\n".join(lines)
 
 
-DECISION_HEADER = ("scenario", "scheme", "snapshot", "solver", "status", "objective", "bound", "gap", "compile_s",
-                   "solve_s", "iterations", "rounds", "stop")
+DECISION_HEADER = ("scenario", "scheme", "snapshot", "solver", "status", "objective", "bound", "gap", "decide_s",
+                   "build_s", "compile_s", "solve_s", "iterations", "rounds", "stop", "rounding_s", "polish_s")
 
 
 def decisions_csv(rows: list[dict]) -> str:
@@ -360,7 +360,8 @@ def decisions_csv(rows: list[dict]) -> str:
     for r in rows:
         ob, bd = r.get("objective", np.nan), r.get("bound", np.nan)
         gap = (bd - ob) / abs(bd) if np.isfinite(ob) and np.isfinite(bd) and bd != 0 else np.nan
-        r = {"rounds": 0, "stop": "", **r, "gap": gap}
+        r = {"rounds": 0, "stop": "", "decide_s": np.nan, "build_s": 0.0, "rounding_s": 0.0, "polish_s": 0.0, **r,
+             "gap": gap}
         w.writerow([_fmt(r[h], 6) if isinstance(r[h], float) else r[h] for h in DECISION_HEADER])
     return buf.getvalue()
 

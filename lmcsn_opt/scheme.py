@@ -32,6 +32,9 @@ class SolveInfo:
     iterations: int = 0
     rounds: int = 0  # surrogate solves of an iterative method (successive convex approximation); 0 otherwise
     stop: str = ""  # why the iterations stopped (tolerance, max_rounds, solver)
+    build_s: float = 0.0  # building the instance from the snapshot (0: not timed apart)
+    rounding_s: float = 0.0  # rounding the relaxation to a frame
+    polish_s: float = 0.0  # local search on the rounded frame
 
 
 @dataclass(frozen=True)
