@@ -75,6 +75,7 @@ from lmcsn_opt.config import _opt
 from lmcsn_opt.scheme import Decision, SolveInfo, register
 
 from .common import installed_solvers, solve
+from . import frame_polish
 from .surrogate_solver import SurrogateTerms, solve_first_order
 
 MBIT = 1e6
@@ -473,7 +474,7 @@ def solve_round(inst: SinrInstance, xs: np.ndarray, strong: sp.csr_matrix, weak:
 def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_rounds: int = 8, tolerance: float = 1e-3,
               coupling_floor: float = 0.02, time_limit_s: float = 300.0, x0: np.ndarray | None = None,
               tie_break: float = 0.0, retry_solver: str | None = None, alpha: float = 1.0,
-              spread: float = 0.0, max_iterations: int = 400) -> ScaResult:
+              spread: float = 0.0, max_iterations: int = 400, floor: np.ndarray | None = None) -> ScaResult:
     """MM rounds from x0 (default: best_start, which is start_point with one link per cell) until a round raises the geometric-mean service by less
     than ``tolerance``, or max_rounds. A round's point is accepted only if it raises Phi (evaluated
     exactly, after ``feasible``); a round ending "optimal_inaccurate" with a point is accepted on that
@@ -483,12 +484,14 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
     test) before the loop ends (measured: Clarabel failed round 3 of a full-buffer snapshot of
     illumination_sca_pf_assoc, whose spread start needs 7 rounds). ``alpha`` < 1 maximises the alpha-fair objective (fair_value) instead of
     Phi: each round is the PF surrogate with the weights of fair_weights at the current point, a minoriser of the
-    alpha-fair objective, so the same ascent and acceptance rules hold with fair_value in place of Phi."""
+    alpha-fair objective, so the same ascent and acceptance rules hold with fair_value in place of Phi. With x0
+    given (a warm start), ``floor`` is a point the result never ends below (stop "...; start kept"), e.g. the cold
+    start."""
     t0 = time.perf_counter()
     strong, weak = split_coupling(inst, coupling_floor)
     compile_s = time.perf_counter() - t0
     # a spread start sits below the unspread one (ref); the result is never worse than that (nor than round robin's)
-    ref = best_start(inst, K, tie_break, alpha) if x0 is None else None
+    ref = best_start(inst, K, tie_break, alpha) if x0 is None else floor
     start = spread_start(inst, ref, spread) if x0 is None else np.asarray(x0, dtype=float)
     if start is ref:
         ref = None  # no spread: nothing to keep apart
@@ -648,7 +651,7 @@ def first_order_victim_gain(inst: SinrInstance, A: np.ndarray, coupling: sp.csr_
 
 
 def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, passes: int = 3,
-                 exact_floor: float = 0.01, refresh: int = 200) -> tuple[np.ndarray, int]:
+                 exact_floor: float = 0.01, refresh: int = 200, method: str = "reference") -> tuple[np.ndarray, int]:
     """Local search on a rounded frame [F, n] (bool) with the exact per-slot objective (fair_value of the binary
     frame, the value round_types' frame is reported with): a pass visits every link of a weighted cell and makes
     its best single change, if it raises the objective: light it in one more slot, darken it in one of its slots,
@@ -667,6 +670,8 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
     (exact_floor = inf screens every victim to first order, 0 screens exactly). State (interference, rates, cells' service) is updated in place; each pass starts from a
     full recomputation. On the reference snapshot 3 screened passes take 16 s against 135 s for the exact search
     (exact_floor = 0, every victim in every slot) and end at the same frame value to 1e-5 (docs/MODEL.md)."""
+    if method == "compiled":
+        return polish_frame_compiled(inst, frame, alpha, passes, exact_floor, refresh)
     A = np.asarray(frame, dtype=bool).copy()
     F, n = A.shape
     G = inst.coupling.tocsr()
@@ -757,6 +762,27 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
     return A, changes
 
 
+def polish_frame_compiled(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, passes: int = 3,
+                          exact_floor: float = 0.01, refresh: int = 200) -> tuple[np.ndarray, int]:
+    """polish_frame's compiled method (formulations/frame_polish.py): the same moves, screen and exact check, the
+    screen of a move separable in its two slots. Returns the frame and the number of changes."""
+    A = np.asarray(frame, dtype=bool).copy()
+    G = inst.coupling.tocsr()
+    G.sort_indices()
+    GT = G.T.tocsr()
+    GT.sort_indices()
+    strong, _ = split_coupling(inst, exact_floor)
+    n_sat = int(inst.sat.max(initial=-1)) + 1
+    changes, _ = frame_polish.polish_passes(
+        A, G.indptr.astype(np.int64), G.indices.astype(np.int64), G.data.astype(float),
+        strong.indptr.astype(np.int64), strong.indices.astype(np.int64), strong.data.astype(float), GT.indptr.astype(np.int64), GT.indices.astype(np.int64), GT.data.astype(float), GT.data < exact_floor,
+        inst.snr.astype(float), inst.background.astype(float), inst.groups.astype(np.int64),
+        inst.sat.astype(np.int64), inst.weight.astype(float), inst.demand_mbit.astype(float), float(alpha),
+        float(inst.mbit_per_se), float(inst.se_alpha), float(inst.se_max), int(inst.beams_per_sat), n_sat,
+        int(inst.n_cells), int(passes), int(refresh))
+    return A, int(changes)
+
+
 def candidate_links(snap, serve: np.ndarray, cells: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Up to k candidate links on target satellites for each of ``cells`` (the association's link ``serve``
     first, then the others by decreasing SNR). Returns (links, cell index into ``cells`` [link], primary [link])."""
@@ -843,14 +869,57 @@ def sinr_instance(snap, cfg, candidates: int = 1, link_snr: str = "centre", K: i
 
 
 @dataclass(frozen=True)
+class ScaState:
+    """illumination_sca_pf's state from one snapshot to the next: the last relaxation's shares, labelled by
+    (cell, satellite) so that the next snapshot's instance, whose links differ, can start from them."""
+
+    cell: np.ndarray  # [n] scene cell index of each link
+    sat_id: np.ndarray  # [n] constellation index of each link's satellite
+    x: np.ndarray  # [n, K] shares
+
+
+def link_labels(snap, links: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cell [n], satellite id [n]) of the snapshot's links: what stays the same from one snapshot to the next."""
+    return snap.link_cell[links].astype(np.int64), snap.sat_interf[snap.link_row[links]].astype(np.int64)
+
+
+def warm_start(inst: SinrInstance, cell: np.ndarray, sat_id: np.ndarray, prev: ScaState | None, K: int,
+               cold: np.ndarray) -> tuple[np.ndarray | None, int]:
+    """The start of a snapshot from the previous one's shares: each link whose (cell, satellite) was a link
+    before takes its shares; a cell none of whose links was (its satellite left, or it is new) takes its
+    shares in ``cold`` [n, K]; then scaled into the budgets (feasible). Returns (start, links carried over);
+    (None, 0) without a usable previous state (none, another K, or no link carried over)."""
+    if prev is None or prev.x.shape[1] != K:
+        return None, 0
+    key_prev = prev.cell * (1 << 32) + prev.sat_id
+    key = cell * (1 << 32) + sat_id
+    order = np.argsort(key_prev, kind="stable")
+    pos = np.searchsorted(key_prev[order], key)
+    pos = np.minimum(pos, max(key_prev.size - 1, 0))
+    found = key_prev.size > 0
+    found = np.zeros(key.size, dtype=bool) if not found else key_prev[order][pos] == key
+    if not found.any():
+        return None, 0
+    x = np.zeros((inst.n, K))
+    x[found] = prev.x[order[pos[found]]]
+    # cells whose carried shares are less than half their cold start's (their lit satellite left, or is no longer
+    # a candidate; a share that starts near 0 grows slowly under MM, docs/MODEL.md) start cold
+    released = inst.per_cell(x.sum(axis=1)) < 0.5 * inst.per_cell(cold.sum(axis=1))
+    x[released[inst.groups]] = cold[released[inst.groups]]
+    return feasible(inst, x), int(found.sum())
+
+
+@dataclass(frozen=True)
 class ScaOptions:
     solver: str = _opt("first_order", "Solver of each MM round's convex surrogate: first_order = the compiled"
                        " partial-linearisation method (formulations/surrogate_solver.py; measured on a full-buffer"
                        " snapshot: 0.5 s against Clarabel's 98 s per round, the same optimum to 1e-8); clarabel or scs ="
                        " the exponential-cone program through cvxpy, the reference (docs/MODEL.md).",
                        choices=SURROGATE_SOLVERS)
-    max_iterations: int = _opt(400, "Iterations, at most, of the first_order solver per round (then its point is"
-                               " kept only if it raises the objective, status iteration_limit).", lo=1, hi=100000)
+    max_iterations: int = _opt(20, "Iterations, at most, of the first_order solver per round (then its point is kept"
+                               " only if it raises the objective, status iteration_limit: an inexact MM step; measured on a"
+                               " full-buffer snapshot, 15 iterations end 7 rounds 4e-5 below 400, in a third of the time;"
+                               " docs/MODEL.md).", lo=1, hi=100000)
     slot_types: int = _opt(3, "Slot types K of the frame (3: round robin's colour phases).", lo=1, hi=12)
     max_rounds: int = _opt(8, "Most surrogate solves (MM rounds).", lo=1, hi=100)
     tolerance: float = _opt(1e-3, "Stop when a round raises the weighted geometric-mean service (fairness_alpha < 1:"
@@ -878,8 +947,15 @@ class ScaOptions:
     polish_passes: int = _opt(0, "Passes, at most, of local search on the rounded frame with the exact per-slot"
                               " objective (polish_frame: light, darken or move one link-slot at a time; it stops at the"
                               " first pass without a change; docs/MODEL.md); 0: none.", lo=0, hi=500)
+    polish_method: str = _opt("compiled", "How polish_frame runs: compiled = numba (formulations/frame_polish.py, a move's"
+                              " screen separable in its two slots; measured on a full-buffer snapshot: 1 pass 2 s"
+                              " against 7 s, the same frames on the toys of tests/test_sca.py); reference = the numpy"
+                              " search.", choices=("compiled", "reference"))
     start_spread: float = _opt(0.0, "With candidates > 1: share of each cell's start shares moved onto its other candidate"
                                " links, so that MM can move the cell (best_start, docs/MODEL.md); 0: none.", lo=0.0, hi=0.9)
+    warm_start: bool = _opt(False, "Start each snapshot from the previous one's shares, mapped by (cell, satellite)"
+                            " (warm_start; a cell whose satellite left starts as round robin's pattern; the result"
+                            " never ends below the cold start); false: every snapshot from the cold start.")
     tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
                             " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
                             " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
@@ -905,11 +981,20 @@ class IlluminationScaPF:
             return _with_fallback(self, snap, state, SolveInfo(solver=o.solver, status="not_installed"))
         t0 = time.perf_counter()
         inst, links = sinr_instance(snap, self.cfg, o.candidates, o.link_snr, o.slot_types)
+        cell, sat_id = link_labels(snap, links)
+        x0, floor, carried = None, None, 0
+        if o.warm_start and isinstance(state, ScaState):
+            floor = best_start(inst, o.slot_types, o.tie_break, o.fairness_alpha)
+            x0, carried = warm_start(inst, cell, sat_id, state, o.slot_types, floor)
+            if x0 is None:
+                floor = None
         build_s = time.perf_counter() - t0
         res = solve_sca(inst, K=o.slot_types, solver=o.solver, max_rounds=o.max_rounds, tolerance=o.tolerance,
                         coupling_floor=o.coupling_floor, time_limit_s=o.time_limit_s, tie_break=o.tie_break,
                         retry_solver=None if o.retry_solver == "none" else o.retry_solver, alpha=o.fairness_alpha,
-                        spread=o.start_spread, max_iterations=o.max_iterations)
+                        spread=o.start_spread, max_iterations=o.max_iterations, x0=x0, floor=floor)
+        if x0 is not None:
+            res = dataclasses.replace(res, stop=f"{res.stop}; warm start ({carried} of {inst.n} links)")
         info = SolveInfo(solver=o.solver, status=res.status, compile_s=res.compile_s, solve_s=res.solve_s,
                          iterations=res.iterations, rounds=res.rounds, stop=res.stop, build_s=build_s)
         if res.x is None:
@@ -921,7 +1006,7 @@ class IlluminationScaPF:
         a_t = round_types(inst, res.x, S)
         t2 = time.perf_counter()
         if o.polish_passes > 0:
-            a_t, _ = polish_frame(inst, a_t, o.fairness_alpha, o.polish_passes)
+            a_t, _ = polish_frame(inst, a_t, o.fairness_alpha, o.polish_passes, method=o.polish_method)
         info = dataclasses.replace(info, rounding_s=t2 - t1, polish_s=time.perf_counter() - t2)
         alpha = np.zeros((K * S, snap.n_links), dtype=bool)
         alpha[:, links] = a_t
@@ -932,7 +1017,8 @@ class IlluminationScaPF:
         alpha = add_background(snap, alpha, offset=snap.index)
         relaxed = np.zeros(snap.n_links)
         relaxed[links] = res.x.mean(axis=1)
-        return Decision(scheme=self.name, alpha=alpha, relaxed=relaxed, info=info), state
+        return Decision(scheme=self.name, alpha=alpha, relaxed=relaxed, info=info), \
+            ScaState(cell=cell, sat_id=sat_id, x=res.x)
 
 
 @dataclass(frozen=True)

@@ -95,7 +95,7 @@ def _softmin(a, b, mu):
     return b - mu * sp_z, sig
 
 
-class _Program:
+class Program:
     """f, its gradient and the diagonal curvature of its interference part (module docstring)."""
 
     def __init__(self, t: SurrogateTerms):
@@ -269,7 +269,7 @@ def solve_first_order(t: SurrogateTerms, max_iterations: int = 400, tolerance: f
     iterate, feasible; "numerical_error" (no point) when a value turns non-finite."""
     t0 = time.perf_counter()
     m, K = t.x0.shape
-    prog = _Program(t)
+    prog = Program(t)
     x = np.array(t.x0, dtype=float)
     n_sat = int(t.sat.max(initial=-1)) + 1
     of_sat = (np.repeat(t.sat, K) * K + np.tile(np.arange(K), m)).astype(np.int64)

@@ -120,6 +120,7 @@ def test_sca_not_installed_or_failed_first_round_falls_back(snap_cfg, monkeypatc
 
     cfg, snap = snap_cfg
     rr, _ = scheme.make("round_robin", cfg).decide(snap, None)
+    cfg = _with(cfg, "illumination_sca_pf", solver="clarabel")  # the cvxpy path (first_order is always installed)
     monkeypatch.setattr(sca, "installed_solvers", lambda: ("highs",))
     dec, _ = scheme.make("illumination_sca_pf", cfg).decide(snap, None)
     assert dec.info.status == "not_installed; fallback round_robin"
