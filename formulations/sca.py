@@ -75,7 +75,7 @@ from lmcsn_opt.config import _opt
 from lmcsn_opt.scheme import Decision, SolveInfo, register
 
 from .common import installed_solvers, solve
-from . import frame_polish
+from . import frame_kernels
 from .surrogate_solver import SurrogateTerms, solve_first_order
 
 MBIT = 1e6
@@ -587,27 +587,11 @@ def round_types(inst: SinrInstance, x: np.ndarray, slots_per_type: int) -> np.nd
     _trim(cnt, x, S, inst.sat, n_sat, B * S)  # beam budget: a satellite's type-k slots hold B * S beam-slots
     G = inst.coupling.tocsr()
     alpha = np.zeros((K * S, n), dtype=bool)
+    ptr, idx, val = G.indptr.astype(np.int64), G.indices.astype(np.int64), G.data.astype(float)
     for k in range(K):
-        lit = np.zeros((S, n), dtype=bool)
-        used = np.zeros((S, n_sat), dtype=np.int64)
-        cell_on = np.zeros((S, inst.n_cells), dtype=bool)  # a cell lit by one of its links in the slot
-        recv = np.zeros((S, n))  # interference each cell would receive in each slot from placed links
-        for l in np.argsort(-cnt[:, k] - x[:, k] * 1e-3, kind="stable"):
-            need = int(cnt[l, k])
-            if need <= 0:
-                break
-            ok = (used[:, inst.sat[l]] < B) & ~cell_on[:, g[l]]
-            if not ok.any():
-                continue
-            a, b = G.indptr[l], G.indptr[l + 1]
-            caused = lit[:, G.indices[a:b]].astype(float) @ G.data[a:b]  # [S] to the links already lit
-            cost = recv[:, l] + caused
-            cost[~ok] = np.inf
-            pick = np.argsort(cost, kind="stable")[:min(need, int(ok.sum()))]
-            lit[pick, l] = True
-            used[pick, inst.sat[l]] += 1
-            cell_on[pick, g[l]] = True
-            recv[np.ix_(pick, G.indices[a:b])] += G.data[a:b]  # what l's beam puts on the cells it reaches
+        order = np.argsort(-cnt[:, k] - x[:, k] * 1e-3, kind="stable").astype(np.int64)
+        lit = frame_kernels.place_type(order, cnt[:, k].astype(np.int64), inst.sat.astype(np.int64), g.astype(np.int64),
+                                       ptr, idx, val, S, int(B), n_sat, int(inst.n_cells))
         alpha[k::K] = lit
     return alpha
 
@@ -764,7 +748,7 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
 
 def polish_frame_compiled(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, passes: int = 3,
                           exact_floor: float = 0.01, refresh: int = 200) -> tuple[np.ndarray, int]:
-    """polish_frame's compiled method (formulations/frame_polish.py): the same moves, screen and exact check, the
+    """polish_frame's compiled method (formulations/frame_kernels.py): the same moves, screen and exact check, the
     screen of a move separable in its two slots. Returns the frame and the number of changes."""
     A = np.asarray(frame, dtype=bool).copy()
     G = inst.coupling.tocsr()
@@ -773,7 +757,7 @@ def polish_frame_compiled(inst: SinrInstance, frame: np.ndarray, alpha: float = 
     GT.sort_indices()
     strong, _ = split_coupling(inst, exact_floor)
     n_sat = int(inst.sat.max(initial=-1)) + 1
-    changes, _ = frame_polish.polish_passes(
+    changes, _ = frame_kernels.polish_passes(
         A, G.indptr.astype(np.int64), G.indices.astype(np.int64), G.data.astype(float),
         strong.indptr.astype(np.int64), strong.indices.astype(np.int64), strong.data.astype(float), GT.indptr.astype(np.int64), GT.indices.astype(np.int64), GT.data.astype(float), GT.data < exact_floor,
         inst.snr.astype(float), inst.background.astype(float), inst.groups.astype(np.int64),
@@ -870,12 +854,13 @@ def sinr_instance(snap, cfg, candidates: int = 1, link_snr: str = "centre", K: i
 
 @dataclass(frozen=True)
 class ScaState:
-    """illumination_sca_pf's state from one snapshot to the next: the last relaxation's shares, labelled by
-    (cell, satellite) so that the next snapshot's instance, whose links differ, can start from them."""
+    """illumination_sca_pf's state from one snapshot to the next: the last relaxation's shares and polished frame,
+    labelled by (cell, satellite) so that the next snapshot's instance, whose links differ, can start from them."""
 
     cell: np.ndarray  # [n] scene cell index of each link
     sat_id: np.ndarray  # [n] constellation index of each link's satellite
     x: np.ndarray  # [n, K] shares
+    frame: np.ndarray | None = None  # [F, n] bool: the decision's (polished) frame of these links
 
 
 def link_labels(snap, links: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -883,30 +868,61 @@ def link_labels(snap, links: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return snap.link_cell[links].astype(np.int64), snap.sat_interf[snap.link_row[links]].astype(np.int64)
 
 
+def match_links(prev: ScaState, cell: np.ndarray, sat_id: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(found [n] bool, index [n] into prev's links) of each (cell, satellite) that was a link of ``prev``."""
+    key_prev = prev.cell * (1 << 32) + prev.sat_id
+    key = cell * (1 << 32) + sat_id
+    if key_prev.size == 0:
+        return np.zeros(key.size, dtype=bool), np.zeros(key.size, dtype=np.int64)
+    order = np.argsort(key_prev, kind="stable")
+    pos = np.minimum(np.searchsorted(key_prev[order], key), key_prev.size - 1)
+    return key_prev[order][pos] == key, order[pos]
+
+
 def warm_start(inst: SinrInstance, cell: np.ndarray, sat_id: np.ndarray, prev: ScaState | None, K: int,
                cold: np.ndarray) -> tuple[np.ndarray | None, int]:
     """The start of a snapshot from the previous one's shares: each link whose (cell, satellite) was a link
-    before takes its shares; a cell none of whose links was (its satellite left, or it is new) takes its
-    shares in ``cold`` [n, K]; then scaled into the budgets (feasible). Returns (start, links carried over);
-    (None, 0) without a usable previous state (none, another K, or no link carried over)."""
+    before takes its shares; a cell whose carried shares sum to less than half of its shares in ``cold``
+    [n, K] (its satellite left, it is new, or its lit link is no longer a candidate) takes those; then scaled
+    into the budgets (feasible). Returns (start, links carried over); (None, 0) without a usable previous state
+    (none, another K, or no link carried over)."""
     if prev is None or prev.x.shape[1] != K:
         return None, 0
-    key_prev = prev.cell * (1 << 32) + prev.sat_id
-    key = cell * (1 << 32) + sat_id
-    order = np.argsort(key_prev, kind="stable")
-    pos = np.searchsorted(key_prev[order], key)
-    pos = np.minimum(pos, max(key_prev.size - 1, 0))
-    found = key_prev.size > 0
-    found = np.zeros(key.size, dtype=bool) if not found else key_prev[order][pos] == key
+    found, idx = match_links(prev, cell, sat_id)
     if not found.any():
         return None, 0
     x = np.zeros((inst.n, K))
-    x[found] = prev.x[order[pos[found]]]
+    x[found] = prev.x[idx[found]]
     # cells whose carried shares are less than half their cold start's (their lit satellite left, or is no longer
     # a candidate; a share that starts near 0 grows slowly under MM, docs/MODEL.md) start cold
     released = inst.per_cell(x.sum(axis=1)) < 0.5 * inst.per_cell(cold.sum(axis=1))
     x[released[inst.groups]] = cold[released[inst.groups]]
     return feasible(inst, x), int(found.sum())
+
+
+def carry_frame(inst: SinrInstance, cell: np.ndarray, sat_id: np.ndarray, prev: ScaState | None,
+                fresh: np.ndarray) -> np.ndarray | None:
+    """The previous snapshot's frame on this snapshot's links (by (cell, satellite)), a feasible frame [F, n]: a
+    carried link keeps its slots (a subset of its satellite's lit beams and of its cell's slots before, so within
+    the budgets); a weighted cell with no lit carried link (its satellite left, or it is new) takes its columns of
+    ``fresh`` [F, n], this snapshot's rounding, darkened where its satellite's slot is then over the beam budget.
+    None without a previous frame of F slots."""
+    F, n = fresh.shape
+    if prev is None or prev.frame is None or prev.frame.shape[0] != F:
+        return None
+    found, idx = match_links(prev, cell, sat_id)
+    A = np.zeros((F, n), dtype=bool)
+    A[:, found] = prev.frame[:, idx[found]]
+    dark = (inst.per_cell(A.sum(axis=0).astype(float)) == 0) & (inst.weight > 0)
+    fill = dark[inst.groups]
+    A[:, fill] = fresh[:, fill]
+    n_sat = int(inst.sat.max(initial=-1)) + 1
+    for f in range(F):
+        used = np.bincount(inst.sat[A[f]], minlength=n_sat)
+        for s_over in np.flatnonzero(used > inst.beams_per_sat):
+            lit_filled = np.flatnonzero(A[f] & fill & (inst.sat == s_over))
+            A[f, lit_filled[:used[s_over] - inst.beams_per_sat]] = False
+    return A
 
 
 @dataclass(frozen=True)
@@ -947,15 +963,22 @@ class ScaOptions:
     polish_passes: int = _opt(0, "Passes, at most, of local search on the rounded frame with the exact per-slot"
                               " objective (polish_frame: light, darken or move one link-slot at a time; it stops at the"
                               " first pass without a change; docs/MODEL.md); 0: none.", lo=0, hi=500)
-    polish_method: str = _opt("compiled", "How polish_frame runs: compiled = numba (formulations/frame_polish.py, a move's"
+    carry_frame: bool = _opt(True, "Start the polish from the previous snapshot's polished frame on this snapshot's"
+                             " links (carry_frame, mapped by (cell, satellite)) when its value beats this snapshot's"
+                             " rounding, and polish it for carried_polish_passes passes; false: always the rounding.")
+    carried_polish_passes: int = _opt(3, "Passes, at most, of the polish from a carried frame (carry_frame).", lo=0,
+                                      hi=500)
+    polish_method: str = _opt("compiled", "How polish_frame runs: compiled = numba (formulations/frame_kernels.py, a move's"
                               " screen separable in its two slots; measured on a full-buffer snapshot: 1 pass 2 s"
                               " against 7 s, the same frames on the toys of tests/test_sca.py); reference = the numpy"
                               " search.", choices=("compiled", "reference"))
     start_spread: float = _opt(0.0, "With candidates > 1: share of each cell's start shares moved onto its other candidate"
                                " links, so that MM can move the cell (best_start, docs/MODEL.md); 0: none.", lo=0.0, hi=0.9)
     warm_start: bool = _opt(False, "Start each snapshot from the previous one's shares, mapped by (cell, satellite)"
-                            " (warm_start; a cell whose satellite left starts as round robin's pattern; the result"
-                            " never ends below the cold start); false: every snapshot from the cold start.")
+                            " (warm_start: a cell whose carried shares are under half its cold start's starts cold;"
+                            " the result never ends below the cold start); false: every snapshot from the cold start."
+                            " Measured on full_buffer snapshots 1-3 of illumination_sca_pf_assoc: warm, 3-11 rounds"
+                            " ending 1-4 % below the cold spread start's 8-9 (docs/MODEL.md), so off by default.")
     tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
                             " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
                             " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
@@ -1004,9 +1027,15 @@ class IlluminationScaPF:
         S = -(-frame_slots(snap, self.cfg, links if inst.primary is None else links[inst.primary]) // K)
         t1 = time.perf_counter()
         a_t = round_types(inst, res.x, S)
+        passes, a = o.polish_passes, o.fairness_alpha
+        carried = carry_frame(inst, cell, sat_id, state, a_t) if o.carry_frame and isinstance(state, ScaState) \
+            else None
+        if carried is not None and fair_value(inst, carried.T, a) > fair_value(inst, a_t.T, a):
+            a_t, passes = carried, o.carried_polish_passes
+            info = dataclasses.replace(info, stop=f"{info.stop}; frame carried")
         t2 = time.perf_counter()
-        if o.polish_passes > 0:
-            a_t, _ = polish_frame(inst, a_t, o.fairness_alpha, o.polish_passes, method=o.polish_method)
+        if passes > 0:
+            a_t, _ = polish_frame(inst, a_t, a, passes, method=o.polish_method)
         info = dataclasses.replace(info, rounding_s=t2 - t1, polish_s=time.perf_counter() - t2)
         alpha = np.zeros((K * S, snap.n_links), dtype=bool)
         alpha[:, links] = a_t
@@ -1018,7 +1047,7 @@ class IlluminationScaPF:
         relaxed = np.zeros(snap.n_links)
         relaxed[links] = res.x.mean(axis=1)
         return Decision(scheme=self.name, alpha=alpha, relaxed=relaxed, info=info), \
-            ScaState(cell=cell, sat_id=sat_id, x=res.x)
+            ScaState(cell=cell, sat_id=sat_id, x=res.x, frame=a_t)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,8 @@
-"""The compiled (numba) local search on a rounded illumination frame: sca.polish_frame's method = "compiled".
+"""Compiled (numba) loops of sca.py's frames: the slot placement of round_types (``place_type``, the same greedy
+as the numpy loop it replaced) and the local search on a rounded frame (``polish_passes``: sca.polish_frame's
+method = "compiled").
+
+The polish:
 
 The same moves, screening and exact check as sca.polish_frame's numpy reference (its docstring), with two
 changes that make a pass cost about a second on the reference snapshot instead of about seven:
@@ -88,6 +92,7 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
     R = np.empty((F, n))
     W = np.empty((F, n))
     sc = np.empty(n_cells)
+    uc = np.empty(n_cells)  # each cell's utility at sc, kept with it
     used = np.zeros((F, n_sat), dtype=np.int64)
     cell_lit = np.zeros((F, n_cells), dtype=np.bool_)
     d_add = np.empty(F)
@@ -117,6 +122,8 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
                     sc[g[v]] += R[f, v] / F
                     used[f, sat[v]] += 1
                     cell_lit[f, g[v]] = True
+        for c in range(n_cells):
+            uc[c] = _utility(weight[c], demand[c], sc[c], alpha)
         _weak_gain(A, I, sc, g, snr, weight, demand, alpha, mbit_per_se, se_alpha, se_max, t_ptr, t_idx, t_val,
                    t_weak, W)
         made = 0
@@ -134,7 +141,7 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
                     if not A[f, v]:
                         continue
                     cv = g[v]
-                    u0 = _utility(weight[cv], demand[cv], sc[cv], alpha)
+                    u0 = uc[cv]
                     if lit_l:
                         i_new = I[f, v] - s_val[e]
                         if i_new < 0.0:
@@ -146,7 +153,7 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
                         da += _utility(weight[cv], demand[cv], sc[cv] + (r - R[f, v]) / F, alpha) - u0
                 d_add[f] = da
                 d_rem[f] = dr
-            u_c = _utility(weight[c], demand[c], sc[c], alpha)
+            u_c = uc[c]
             tol = 1e-9 * max(1.0, abs(u_c))
             best = tol
             f_off = -1
@@ -201,8 +208,7 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
             gain = 0.0
             for j in range(nt):
                 cv = touched[j]
-                gain += _utility(weight[cv], demand[cv], sc[cv] + ds[cv], alpha) - \
-                    _utility(weight[cv], demand[cv], sc[cv], alpha)
+                gain += _utility(weight[cv], demand[cv], sc[cv] + ds[cv], alpha) - uc[cv]
             if gain > tol:
                 for side in range(2):
                     f = f_off if side == 0 else f_on
@@ -218,7 +224,9 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
                     used[f, s_l] += 1 if side == 1 else -1
                     cell_lit[f, c] = side == 1
                 for j in range(nt):
-                    sc[touched[j]] += ds[touched[j]]
+                    cv = touched[j]
+                    sc[cv] += ds[cv]
+                    uc[cv] = _utility(weight[cv], demand[cv], sc[cv], alpha)
                 made += 1
                 if refresh > 0 and made % refresh == 0:
                     _weak_gain(A, I, sc, g, snr, weight, demand, alpha, mbit_per_se, se_alpha, se_max, t_ptr, t_idx,
@@ -230,3 +238,50 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
         if made == 0:
             break
     return changes, made_passes
+
+
+@njit(cache=True, nogil=True)
+def place_type(order, cnt, sat, g, g_ptr, g_idx, g_val, S, beams, n_sat, n_cells):
+    """Slots of one slot type for every link (round_types): links in ``order`` (largest counts first), each placed
+    in its cnt[l] slots of the S where its satellite has a beam left and its cell is dark, those with the least
+    interference received from and caused to the links already placed (coupling G as CSR, aggressor rows).
+    Returns lit [S, n] bool."""
+    n = cnt.size
+    lit_t = np.zeros((n, S), dtype=np.bool_)  # [link, slot]: the caused-interference sums run along the slots
+    used = np.zeros((S, n_sat), dtype=np.int64)
+    cell_on = np.zeros((S, n_cells), dtype=np.bool_)
+    recv = np.zeros((S, n))
+    cost = np.empty(S)
+    caused = np.empty(S)
+    for l in order:
+        need = cnt[l]
+        if need <= 0:
+            break
+        caused[:] = 0.0
+        for e in range(g_ptr[l], g_ptr[l + 1]):
+            v = g_idx[e]
+            val = g_val[e]
+            for f in range(S):
+                if lit_t[v, f]:
+                    caused[f] += val
+        n_ok = 0
+        for f in range(S):
+            if used[f, sat[l]] < beams and not cell_on[f, g[l]]:
+                n_ok += 1
+                cost[f] = recv[f, l] + caused[f]
+            else:
+                cost[f] = np.inf
+        if n_ok == 0:
+            continue
+        pick = np.argsort(cost, kind="mergesort")[:min(need, n_ok)]
+        for f in pick:
+            lit_t[l, f] = True
+            used[f, sat[l]] += 1
+            cell_on[f, g[l]] = True
+            for e in range(g_ptr[l], g_ptr[l + 1]):
+                recv[f, g_idx[e]] += g_val[e]
+    lit = np.empty((S, n), dtype=np.bool_)
+    for f in range(S):
+        for v in range(n):
+            lit[f, v] = lit_t[v, f]
+    return lit
