@@ -158,8 +158,10 @@ def step_schemes(snap, cfg, ues, runs, cps, timings: dict) -> list[StepRecord]:
         run.timings["evaluate_s"] += time.perf_counter() - t2
         run.pf_avg = res.pf_avg_bps
         run.traffic = traffic.after_service(run.traffic, req, res.served_bits)
-        out.append(StepRecord(run, record_of(s, res, ues, run.traffic),
-                              {**dataclasses.asdict(decision.info), "decide_s": t2 - t}))
+        info = dataclasses.asdict(decision.info)
+        if info["solver"] != "heuristic":  # a formulation's decide time (a heuristic's record stays free of timings)
+            info["decide_s"] = t2 - t
+        out.append(StepRecord(run, record_of(s, res, ues, run.traffic), info))
     for cp in cps:
         t = time.perf_counter()
         rec, cp.state = mobility.step(cp.name, snap, ues, cp.state, cfg)
