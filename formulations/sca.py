@@ -841,7 +841,7 @@ def sinr_instance(snap, cfg, candidates: int = 1, link_snr: str = "centre", K: i
     alpha_se, se_max = (1.0, np.inf) if up.rate_model == "shannon" else (up.shannon_alpha,
                                                                            up.max_spectral_efficiency_bps_per_hz)
     inst = SinrInstance(sat=snap.link_row[links].astype(np.int64), snr=snap.link_snr_lin[links].astype(float),
-                        coupling=sp.csr_matrix(G.astype(float)), background=bg[ci],
+                        coupling=sp.csr_matrix(G).astype(float), background=bg[ci],
                         weight=np.where(demand > 1e-9, ue_counts(sc)[cells], 0).astype(float),  # no demand: dark
                         demand_mbit=np.where(np.isfinite(demand), demand, np.inf),
                         mbit_per_se=sc.bandwidth_hz * cfg.time.snapshot_s / MBIT,
@@ -854,13 +854,12 @@ def sinr_instance(snap, cfg, candidates: int = 1, link_snr: str = "centre", K: i
 
 @dataclass(frozen=True)
 class ScaState:
-    """illumination_sca_pf's state from one snapshot to the next: the last relaxation's shares and polished frame,
-    labelled by (cell, satellite) so that the next snapshot's instance, whose links differ, can start from them."""
+    """illumination_sca_pf's state from one snapshot to the next: the last relaxation's shares, labelled by
+    (cell, satellite) so that the next snapshot's instance, whose links differ, can start from them."""
 
     cell: np.ndarray  # [n] scene cell index of each link
     sat_id: np.ndarray  # [n] constellation index of each link's satellite
     x: np.ndarray  # [n, K] shares
-    frame: np.ndarray | None = None  # [F, n] bool: the decision's (polished) frame of these links
 
 
 def link_labels(snap, links: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -898,31 +897,6 @@ def warm_start(inst: SinrInstance, cell: np.ndarray, sat_id: np.ndarray, prev: S
     released = inst.per_cell(x.sum(axis=1)) < 0.5 * inst.per_cell(cold.sum(axis=1))
     x[released[inst.groups]] = cold[released[inst.groups]]
     return feasible(inst, x), int(found.sum())
-
-
-def carry_frame(inst: SinrInstance, cell: np.ndarray, sat_id: np.ndarray, prev: ScaState | None,
-                fresh: np.ndarray) -> np.ndarray | None:
-    """The previous snapshot's frame on this snapshot's links (by (cell, satellite)), a feasible frame [F, n]: a
-    carried link keeps its slots (a subset of its satellite's lit beams and of its cell's slots before, so within
-    the budgets); a weighted cell with no lit carried link (its satellite left, or it is new) takes its columns of
-    ``fresh`` [F, n], this snapshot's rounding, darkened where its satellite's slot is then over the beam budget.
-    None without a previous frame of F slots."""
-    F, n = fresh.shape
-    if prev is None or prev.frame is None or prev.frame.shape[0] != F:
-        return None
-    found, idx = match_links(prev, cell, sat_id)
-    A = np.zeros((F, n), dtype=bool)
-    A[:, found] = prev.frame[:, idx[found]]
-    dark = (inst.per_cell(A.sum(axis=0).astype(float)) == 0) & (inst.weight > 0)
-    fill = dark[inst.groups]
-    A[:, fill] = fresh[:, fill]
-    n_sat = int(inst.sat.max(initial=-1)) + 1
-    for f in range(F):
-        used = np.bincount(inst.sat[A[f]], minlength=n_sat)
-        for s_over in np.flatnonzero(used > inst.beams_per_sat):
-            lit_filled = np.flatnonzero(A[f] & fill & (inst.sat == s_over))
-            A[f, lit_filled[:used[s_over] - inst.beams_per_sat]] = False
-    return A
 
 
 @dataclass(frozen=True)
@@ -963,11 +937,9 @@ class ScaOptions:
     polish_passes: int = _opt(0, "Passes, at most, of local search on the rounded frame with the exact per-slot"
                               " objective (polish_frame: light, darken or move one link-slot at a time; it stops at the"
                               " first pass without a change; docs/MODEL.md); 0: none.", lo=0, hi=500)
-    carry_frame: bool = _opt(True, "Start the polish from the previous snapshot's polished frame on this snapshot's"
-                             " links (carry_frame, mapped by (cell, satellite)) when its value beats this snapshot's"
-                             " rounding, and polish it for carried_polish_passes passes; false: always the rounding.")
-    carried_polish_passes: int = _opt(3, "Passes, at most, of the polish from a carried frame (carry_frame).", lo=0,
-                                      hi=500)
+    polish_floor: float = _opt(0.03, "Coupling (x noise) from which the polish screens a victim exactly; the weaker"
+                               " ones to first order (polish_frame's exact_floor; measured on a full-buffer snapshot: 0.03"
+                               " ends 5 passes where 0.01 does, to 1e-5, in 80 % of the time).", lo=0.0)
     polish_method: str = _opt("compiled", "How polish_frame runs: compiled = numba (formulations/frame_kernels.py, a move's"
                               " screen separable in its two slots; measured on a full-buffer snapshot: 1 pass 2 s"
                               " against 7 s, the same frames on the toys of tests/test_sca.py); reference = the numpy"
@@ -1027,15 +999,12 @@ class IlluminationScaPF:
         S = -(-frame_slots(snap, self.cfg, links if inst.primary is None else links[inst.primary]) // K)
         t1 = time.perf_counter()
         a_t = round_types(inst, res.x, S)
-        passes, a = o.polish_passes, o.fairness_alpha
-        carried = carry_frame(inst, cell, sat_id, state, a_t) if o.carry_frame and isinstance(state, ScaState) \
-            else None
-        if carried is not None and fair_value(inst, carried.T, a) > fair_value(inst, a_t.T, a):
-            a_t, passes = carried, o.carried_polish_passes
-            info = dataclasses.replace(info, stop=f"{info.stop}; frame carried")
         t2 = time.perf_counter()
-        if passes > 0:
-            a_t, _ = polish_frame(inst, a_t, a, passes, method=o.polish_method)
+        if o.polish_passes > 0:
+            # the compiled polish without refreshes of the weak victims' first-order term: measured on a full-buffer
+            # snapshot, the same value after 5 passes (to 1e-5) in 80 % of the time (docs/MODEL.md)
+            a_t, _ = polish_frame(inst, a_t, o.fairness_alpha, o.polish_passes, exact_floor=o.polish_floor,
+                                  refresh=0 if o.polish_method == "compiled" else 200, method=o.polish_method)
         info = dataclasses.replace(info, rounding_s=t2 - t1, polish_s=time.perf_counter() - t2)
         alpha = np.zeros((K * S, snap.n_links), dtype=bool)
         alpha[:, links] = a_t
@@ -1047,7 +1016,7 @@ class IlluminationScaPF:
         relaxed = np.zeros(snap.n_links)
         relaxed[links] = res.x.mean(axis=1)
         return Decision(scheme=self.name, alpha=alpha, relaxed=relaxed, info=info), \
-            ScaState(cell=cell, sat_id=sat_id, x=res.x, frame=a_t)
+            ScaState(cell=cell, sat_id=sat_id, x=res.x)
 
 
 @dataclass(frozen=True)
