@@ -378,17 +378,25 @@ def surrogate(inst: SinrInstance, x0: np.ndarray, strong: sp.csr_matrix, weak: s
     return prob, x, sd.offset, scale
 
 
-def first_order_terms(inst: SinrInstance, sd: SurrogateData, strong: sp.csr_matrix) -> SurrogateTerms:
+def first_order_terms(inst: SinrInstance, sd: SurrogateData, strong: sp.csr_matrix,
+                      cache: dict | None = None) -> SurrogateTerms:
     """The surrogate of ``sd`` for formulations/surrogate_solver.py: the weighted cells' links only (the others
-    are dark, x = 0), cells and satellites renumbered, the weights and caps scaled as the cvxpy program's."""
+    are dark, x = 0), cells and satellites renumbered, the weights and caps scaled as the cvxpy program's.
+    ``cache`` (a dict kept over the MM rounds of one instance) holds the parts that do not change between
+    rounds: the links' strong coupling, its transpose and its square."""
     g = inst.groups
     links = np.flatnonzero(sd.on_c[g])
     cells_on = np.flatnonzero(sd.on_c)
     pos = np.full(inst.n_cells, -1)
     pos[cells_on] = np.arange(cells_on.size)
     _, sat = np.unique(inst.sat[links], return_inverse=True)
-    return SurrogateTerms(links=links, x0=sd.x0[links], v=sd.v[links] * sd.scale,
-                          strong=strong[links][:, links].tocsr(), snr=inst.snr[links], tail=sd.tail[links],
+    cache = {} if cache is None else cache
+    if "strong" not in cache or not np.array_equal(cache["links"], links):
+        s_on = strong[links][:, links].tocsr()
+        cache.update(links=links, strong=s_on, strong_t=s_on.T.tocsr(), strong_sq=s_on.multiply(s_on).tocsr())
+    return SurrogateTerms(links=links, x0=sd.x0[links], v=sd.v[links] * sd.scale, strong=cache["strong"],
+                          strong_t=cache["strong_t"], strong_sq=cache["strong_sq"], snr=inst.snr[links],
+                          tail=sd.tail[links],
                           i0=sd.i0[links], se_coef=inst.se_alpha / LN2,
                           log_se_max=float(np.log(inst.se_max)) if np.isfinite(inst.se_max) else np.inf,
                           cell=pos[g[links]], sat=sat.astype(np.int64), beams_per_sat=inst.beams_per_sat,
@@ -449,14 +457,15 @@ def surrogate_solver_installed(solver: str) -> bool:
 
 def solve_round(inst: SinrInstance, xs: np.ndarray, strong: sp.csr_matrix, weak: sp.csr_matrix, solver: str,
                 time_limit_s: float, tie_break: float = 0.0, weight: np.ndarray | None = None,
-                tie_ratio: np.ndarray | None = None, max_iterations: int = 400) -> RoundOutcome:
+                tie_ratio: np.ndarray | None = None, max_iterations: int = 400,
+                cache: dict | None = None) -> RoundOutcome:
     """The MM surrogate at xs solved by ``solver``: "first_order" (formulations/surrogate_solver.py, at most
     ``max_iterations`` iterations), or "clarabel" / "scs" through cvxpy (the reference). compile_s: building the
     surrogate (and cvxpy's compile); solve_s: the solver."""
     t0 = time.perf_counter()
     if solver == "first_order":
         sd = surrogate_data(inst, xs, weak, tie_break=tie_break, weight=weight, tie_ratio=tie_ratio)
-        terms = first_order_terms(inst, sd, strong)
+        terms = first_order_terms(inst, sd, strong, cache)
         build_s = time.perf_counter() - t0
         fo = solve_first_order(terms, max_iterations=max_iterations, time_limit_s=time_limit_s)
         x = None
@@ -499,12 +508,13 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
     phi_start = phi
     hist, solve_s, iters, status, stop, rounds, accepted, inexact = [], 0.0, 0, "optimal", "max_rounds", 0, 0, 0
     inexact_status = ""
+    cache: dict = {}  # the first-order solver's per-instance parts
     retried = ""
     W = max(inst.weight.sum(), 1e-300)
     for _ in range(max_rounds):
         xs = np.maximum(x, 1e-6)
         w_r, ratio = (None, None) if alpha >= 1.0 else fair_weights(inst, xs, alpha)
-        out = solve_round(inst, xs, strong, weak, solver, time_limit_s, tie_break, w_r, ratio, max_iterations)
+        out = solve_round(inst, xs, strong, weak, solver, time_limit_s, tie_break, w_r, ratio, max_iterations, cache)
         rounds += 1
         compile_s += out.compile_s
         solve_s += out.solve_s

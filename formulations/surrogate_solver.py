@@ -71,6 +71,8 @@ class SurrogateTerms:
     beams_per_sat: int
     cap: np.ndarray  # [n_cells] cap of each cell's P (inf: no cap)
     tie: np.ndarray  # [n_cells] tie-break coefficient of the capped cells (0 for the others)
+    strong_t: sp.csr_matrix | None = None  # [m, m] strong.T as CSR (computed if None; the same every MM round)
+    strong_sq: sp.csr_matrix | None = None  # [m, m] strong squared elementwise (likewise)
 
     @property
     def n_cells(self) -> int:
@@ -100,9 +102,9 @@ class Program:
 
     def __init__(self, t: SurrogateTerms):
         self.t = t
-        self.sT = t.strong.T.tocsr()
         self.s = t.strong.tocsr()
-        self.s2 = self.s.multiply(self.s).tocsr()
+        self.sT = t.strong.T.tocsr() if t.strong_t is None else t.strong_t
+        self.s2 = self.s.multiply(self.s).tocsr() if t.strong_sq is None else t.strong_sq
         self.base = 1.0 + t.snr[:, None] + t.tail
         self.lin = 1.0 / (1.0 + t.i0)
         self.const = -np.log1p(t.i0) - (t.tail - t.i0) * self.lin
