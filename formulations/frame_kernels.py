@@ -43,12 +43,24 @@ def _slope(snr, i, mbit_per_se, se_alpha, se_max):
 
 
 @njit(cache=True, nogil=True)
-def _utility(w, d, s, alpha):
+def _utility(wc, d, s, alpha):
+    """A cell's term of fair_value at service s (demand cap d), wc = its coefficient (_coefficients)."""
     s = s if s < d else d
     s = s if s > 1e-12 else 1e-12
     if alpha >= 1.0:
-        return w * math.log(s)
-    return w ** alpha * s ** (1.0 - alpha) / (1.0 - alpha)
+        return wc * math.log(s)
+    if alpha == 0.5:
+        return wc * math.sqrt(s)
+    return wc * s ** (1.0 - alpha)
+
+
+@njit(cache=True, nogil=True)
+def _coefficients(weight, alpha):
+    """Each cell's coefficient of _utility: w (alpha = 1: w log s), else w^alpha / (1 - alpha)."""
+    out = np.empty(weight.size)
+    for c in range(weight.size):
+        out[c] = weight[c] if alpha >= 1.0 else weight[c] ** alpha / (1.0 - alpha)
+    return out
 
 
 @njit(cache=True, nogil=True)
@@ -88,6 +100,7 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
     (t_*, t_weak flags the rest).
     Returns (changes, passes made)."""
     F, n = A.shape
+    wc = _coefficients(weight, alpha)
     I = np.empty((F, n))
     R = np.empty((F, n))
     W = np.empty((F, n))
@@ -123,7 +136,7 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
                     used[f, sat[v]] += 1
                     cell_lit[f, g[v]] = True
         for c in range(n_cells):
-            uc[c] = _utility(weight[c], demand[c], sc[c], alpha)
+            uc[c] = _utility(wc[c], demand[c], sc[c], alpha)
         _weak_gain(A, I, sc, g, snr, weight, demand, alpha, mbit_per_se, se_alpha, se_max, t_ptr, t_idx, t_val,
                    t_weak, W)
         made = 0
@@ -147,10 +160,10 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
                         if i_new < 0.0:
                             i_new = 0.0
                         r = _rate(snr[v], i_new, mbit_per_se, se_alpha, se_max)
-                        dr += _utility(weight[cv], demand[cv], sc[cv] + (r - R[f, v]) / F, alpha) - u0
+                        dr += _utility(wc[cv], demand[cv], sc[cv] + (r - R[f, v]) / F, alpha) - u0
                     else:
                         r = _rate(snr[v], I[f, v] + s_val[e], mbit_per_se, se_alpha, se_max)
-                        da += _utility(weight[cv], demand[cv], sc[cv] + (r - R[f, v]) / F, alpha) - u0
+                        da += _utility(wc[cv], demand[cv], sc[cv] + (r - R[f, v]) / F, alpha) - u0
                 d_add[f] = da
                 d_rem[f] = dr
             u_c = uc[c]
@@ -162,19 +175,19 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
             for k in range(F):  # light l in one more slot
                 if A[k, l] or cell_lit[k, c] or used[k, s_l] >= beams:
                     continue
-                val = _utility(weight[c], demand[c], sc[c] + R[k, l] / F, alpha) - u_c + d_add[k] + W[k, l]
+                val = _utility(wc[c], demand[c], sc[c] + R[k, l] / F, alpha) - u_c + d_add[k] + W[k, l]
                 if val > best:
                     best, f_off, f_on = val, -1, k
             for f in range(F):
                 if not A[f, l]:
                     continue
-                val = _utility(weight[c], demand[c], sc[c] - R[f, l] / F, alpha) - u_c + d_rem[f] - W[f, l]
+                val = _utility(wc[c], demand[c], sc[c] - R[f, l] / F, alpha) - u_c + d_rem[f] - W[f, l]
                 if val > best:  # darken it in slot f
                     best, f_off, f_on = val, f, -1
                 for k in range(F):  # move it from slot f to slot k
                     if A[k, l] or cell_lit[k, c] or used[k, s_l] >= beams:
                         continue
-                    val = _utility(weight[c], demand[c], sc[c] - R[f, l] / F + R[k, l] / F, alpha) - u_c \
+                    val = _utility(wc[c], demand[c], sc[c] - R[f, l] / F + R[k, l] / F, alpha) - u_c \
                         + d_rem[f] + d_add[k] + W[k, l] - W[f, l]
                     if val > best:
                         best, f_off, f_on = val, f, k
@@ -208,7 +221,7 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
             gain = 0.0
             for j in range(nt):
                 cv = touched[j]
-                gain += _utility(weight[cv], demand[cv], sc[cv] + ds[cv], alpha) - uc[cv]
+                gain += _utility(wc[cv], demand[cv], sc[cv] + ds[cv], alpha) - uc[cv]
             if gain > tol:
                 for side in range(2):
                     f = f_off if side == 0 else f_on
@@ -226,7 +239,7 @@ def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_v
                 for j in range(nt):
                     cv = touched[j]
                     sc[cv] += ds[cv]
-                    uc[cv] = _utility(weight[cv], demand[cv], sc[cv], alpha)
+                    uc[cv] = _utility(wc[cv], demand[cv], sc[cv], alpha)
                 made += 1
                 if refresh > 0 and made % refresh == 0:
                     _weak_gain(A, I, sc, g, snr, weight, demand, alpha, mbit_per_se, se_alpha, se_max, t_ptr, t_idx,
