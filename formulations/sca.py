@@ -142,11 +142,11 @@ def interference(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
     return inst.background[:, None] + np.asarray(inst.coupling.T @ x)
 
 
-def served_mbit(inst: SinrInstance, x: np.ndarray) -> np.ndarray:
+def served_mbit(inst: SinrInstance, x: np.ndarray, i: np.ndarray | None = None) -> np.ndarray:
     """[C] fluid-model service of every cell for shares x [n, K] (a binary x [n, F] is the exact per-slot
-    value), summed over the cell's links."""
+    value), summed over the cell's links; ``i`` [n, K]: interference(inst, x) when already computed."""
     K = x.shape[1]
-    rate = inst.mbit_per_se * se_of(inst, inst.snr[:, None] / (1.0 + interference(inst, x)))
+    rate = inst.mbit_per_se * se_of(inst, inst.snr[:, None] / (1.0 + (interference(inst, x) if i is None else i)))
     return inst.per_cell((x * rate).sum(axis=1) / K)
 
 
@@ -201,14 +201,15 @@ def fair_mean(inst: SinrInstance, value: float, alpha: float = 1.0) -> float:
     return u * float(np.exp((inst.weight[on] * np.log(inst.weight[on])).sum() / W))
 
 
-def fair_weights(inst: SinrInstance, x0: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+def fair_weights(inst: SinrInstance, x0: np.ndarray, alpha: float,
+                 i0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(weight [C], tie ratio [C]) of the PF surrogate that minorises the alpha-fair objective at x0 (alpha < 1):
     s^(1 - alpha) = exp((1 - alpha) log s) >= s0^(1 - alpha) (1 + (1 - alpha)(L - log s0)) for any lower bound L of
     log s (tangent of the convex exp; the 1 / (1 - alpha) of F cancels the tangent's 1 - alpha), so up to a
     constant the surrogate is the PF one with the weights w_c^alpha min(d_c, s0_c)^(1 - alpha); its tie-break term carries w_c^alpha s0_c^(1 - alpha), i.e.
     the ratio (s0_c / min(d_c, s0_c))^(1 - alpha) to those weights."""
     p = 1.0 - alpha
-    s0 = np.maximum(served_mbit(inst, x0), 1e-12)
+    s0 = np.maximum(served_mbit(inst, x0, i0), 1e-12)
     cap = np.minimum(s0, inst.demand_mbit)
     w = np.where(inst.weight > 0, inst.weight ** alpha * cap ** p, 0.0)
     return w, np.where(cap > 0, (s0 / np.maximum(cap, 1e-300)) ** p, 1.0)  # a cell without demand: no tie term
@@ -298,11 +299,17 @@ class SurrogateData:
 
 def surrogate_data(inst: SinrInstance, x0: np.ndarray, weak: sp.csr_matrix, floor: float = 1e-9,
                    jensen_floor: float = 1e-4, tie_break: float = 0.0, weight: np.ndarray | None = None,
-                   tie_ratio: np.ndarray | None = None) -> SurrogateData:
-    """The surrogate's constants at x0 (module docstring; arguments as ``surrogate``)."""
+                   tie_ratio: np.ndarray | None = None, i0: np.ndarray | None = None,
+                   strong: sp.csr_matrix | None = None) -> SurrogateData:
+    """The surrogate's constants at x0 (module docstring; arguments as ``surrogate``); ``i0``: interference(inst,
+    x0) when already computed; with ``strong`` (the rest of the coupling: weak), the weak interferers' term comes
+    from the total less the strong part (one product with the few strong entries instead of the many weak)."""
     g = inst.groups
-    I0 = interference(inst, x0)
-    tail = inst.background[:, None] + np.asarray(weak.T @ x0)  # weak interferers, frozen at x0
+    I0 = interference(inst, x0) if i0 is None else i0
+    if strong is None:
+        tail = inst.background[:, None] + np.asarray(weak.T @ x0)  # weak interferers, frozen at x0
+    else:
+        tail = np.maximum(I0 - np.asarray(strong.T @ x0), inst.background[:, None])
     rate0 = se_of(inst, inst.snr[:, None] / (1.0 + I0))
     a0 = np.maximum(x0 * rate0, floor)
     # Jensen weights over each cell's (link, type) terms; any weights on the simplex give a lower bound (tight
@@ -458,13 +465,14 @@ def surrogate_solver_installed(solver: str) -> bool:
 def solve_round(inst: SinrInstance, xs: np.ndarray, strong: sp.csr_matrix, weak: sp.csr_matrix, solver: str,
                 time_limit_s: float, tie_break: float = 0.0, weight: np.ndarray | None = None,
                 tie_ratio: np.ndarray | None = None, max_iterations: int = 400,
-                cache: dict | None = None) -> RoundOutcome:
+                cache: dict | None = None, i0: np.ndarray | None = None) -> RoundOutcome:
     """The MM surrogate at xs solved by ``solver``: "first_order" (formulations/surrogate_solver.py, at most
     ``max_iterations`` iterations), or "clarabel" / "scs" through cvxpy (the reference). compile_s: building the
     surrogate (and cvxpy's compile); solve_s: the solver."""
     t0 = time.perf_counter()
     if solver == "first_order":
-        sd = surrogate_data(inst, xs, weak, tie_break=tie_break, weight=weight, tie_ratio=tie_ratio)
+        sd = surrogate_data(inst, xs, weak, tie_break=tie_break, weight=weight, tie_ratio=tie_ratio, i0=i0,
+                            strong=strong)
         terms = first_order_terms(inst, sd, strong, cache)
         build_s = time.perf_counter() - t0
         fo = solve_first_order(terms, max_iterations=max_iterations, time_limit_s=time_limit_s)
@@ -513,8 +521,10 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
     W = max(inst.weight.sum(), 1e-300)
     for _ in range(max_rounds):
         xs = np.maximum(x, 1e-6)
-        w_r, ratio = (None, None) if alpha >= 1.0 else fair_weights(inst, xs, alpha)
-        out = solve_round(inst, xs, strong, weak, solver, time_limit_s, tie_break, w_r, ratio, max_iterations, cache)
+        i_s = interference(inst, xs)  # once for the weights and the surrogate
+        w_r, ratio = (None, None) if alpha >= 1.0 else fair_weights(inst, xs, alpha, i_s)
+        out = solve_round(inst, xs, strong, weak, solver, time_limit_s, tie_break, w_r, ratio, max_iterations, cache,
+                          i_s)
         rounds += 1
         compile_s += out.compile_s
         solve_s += out.solve_s
