@@ -64,7 +64,9 @@ def solver_table(solve_rows: list[dict]) -> list[dict]:
                       "objective": med("objective"), "bound": med("bound"),
                       "gap_p50": float(np.median(gap)) if gap.size else np.nan,
                       "gap_max": float(np.max(gap)) if gap.size else np.nan,
-                      "compile_s": med("compile_s"), "solve_s": med("solve_s"), "rounds": med("rounds")})
+                      "compile_s": med("compile_s"), "solve_s": med("solve_s"), "rounds": med("rounds"),
+                      "decide_s": med("decide_s"), "build_s": med("build_s"), "rounding_s": med("rounding_s"),
+                      "polish_s": med("polish_s")})
     return table
 
 
@@ -99,13 +101,17 @@ def results_markdown(rows: list[dict], solve_rows: list[dict], command: str, fig
     if st:
         lines += ["## Solvers", "", "Every formulation solve of the run (all seeds and snapshots): statuses, and medians"
                   " of the rounded frame's objective, the relaxation's value (bound), the gap between them"
-                  " ((bound - objective) / |bound|, also its maximum), compile and solve time, and SCA rounds.", "",
+                  " ((bound - objective) / |bound|, also its maximum), the time of the scheme's decide per snapshot"
+                  " and of its stages (building the instance, compile, solve, rounding, polish; 0 where a scheme"
+                  " does not time a stage apart), and SCA rounds.", "",
                   "| scenario | scheme | solver | solves | statuses | objective | bound | gap p50 | gap max |"
-                  " compile s | solve s | rounds |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  " decide s | build s | compile s | solve s | rounding s | polish s | rounds |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in st:
             lines.append(f"| {r['scenario']} | {r['scheme']} | {r['solver']} | {r['solves']} | {r['statuses']} |"
                          f" {_fmt(r['objective'])} | {_fmt(r['bound'])} | {_fmt(r['gap_p50'])} | {_fmt(r['gap_max'])} |"
-                         f" {_fmt(r['compile_s'])} | {_fmt(r['solve_s'])} | {_fmt(r['rounds'])} |")
+                         f" {_fmt(r['decide_s'])} | {_fmt(r['build_s'])} | {_fmt(r['compile_s'])} | {_fmt(r['solve_s'])} |"
+                         f" {_fmt(r['rounding_s'])} | {_fmt(r['polish_s'])} | {_fmt(r['rounds'])} |")
         lines.append("")
     if figure:
         lines += ["## Trade-off", "", f"![area traffic capacity against 5th-percentile user rate]({figure})", "",

@@ -44,6 +44,32 @@ def test_solver_table_medians_and_gap():
     assert "| Area traffic capacity (full buffer) | p50 | u | 5.5 [" in md
 
 
+def test_solver_table_and_decisions_csv_carry_the_stage_timers():
+    # issue 27 item 4: decide, build, compile, solve, rounding and polish time per snapshot in decisions.csv and,
+    # as medians, in the results page's solver table
+    from lmcsn_opt import report
+
+    stages = {"decide_s": 9.0, "build_s": 2.0, "compile_s": 0.7, "solve_s": 2.5, "rounding_s": 0.5, "polish_s": 3.5}
+    solves = [{"scenario": "full_buffer__seed=1", "scheme": "illumination_sca_pf_assoc", "solver": "first_order",
+               "status": "optimal", "objective": 1.0, "bound": 1.0, "rounds": 8, "iterations": 160, "stop": "tolerance",
+               **{k: v * f for k, v in stages.items()}, "snapshot": 0} for f in (1.0, 2.0, 3.0)]
+    (t,) = results.solver_table(solves)
+    assert {k: t[k] for k in stages} == pytest.approx({k: 2 * v for k, v in stages.items()})
+    md = results.results_markdown(_rows(), solves, "cmd", None)
+    assert "| decide s | build s | compile s | solve s | rounding s | polish s | rounds |" in md
+    assert "| 18 | 4 | 1.4 | 5 | 1 | 7 | 8 |" in md
+    csv_text = report.decisions_csv(solves + [{"scenario": "s", "scheme": "round_robin", "snapshot": 0,
+                                                "solver": "heuristic", "status": "ok", "objective": np.nan,
+                                                "bound": np.nan, "compile_s": 0.0, "solve_s": 0.0, "iterations": 0}])
+    header, first, *_, heur = csv_text.splitlines()
+    cols = header.split(",")
+    assert [c for c in cols if c.endswith("_s")] == ["decide_s", "build_s", "compile_s", "solve_s", "rounding_s",
+                                                     "polish_s"]
+    row = dict(zip(cols, first.split(",")))
+    assert float(row["polish_s"]) == 3.5 and float(row["rounding_s"]) == 0.5 and float(row["decide_s"]) == 9.0
+    assert dict(zip(cols, heur.split(",")))["decide_s"] in ("", "nan")  # a heuristic's decide is not timed
+
+
 def test_figure_keeps_each_scheme_one_style_and_names_every_scheme(tmp_path, monkeypatch):
     """Scenarios that list different schemes (full_buffer has one more here): every scheme keeps its
     marker and colour across the panels and the figure's legend names each one, the extra one too."""
