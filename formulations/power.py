@@ -17,6 +17,17 @@ for fixed t the constraints are linear in q, an LP feasibility test with HiGHS t
 Boyd & Vandenberghe, Convex Optimization, section 4.2.5), also recorded. I_b is the interference of the beams held at nominal power (the background beams of
 the interfering satellites) and of couplings below ``coupling_floor`` (folded in at nominal power to
 keep the program sparse). Checked against bisection on t with an LP feasibility test in q.
+
+The default method (``fixed_point_maxmin``) solves the same problem without a solver, from the structure of
+max-min SINR balancing: with f(q) = diag(1/s_bb) (1 + I + C^T q) (positive and affine, hence concave) and the
+monotone norm ||q|| = max(max_l sum_{b of l} q_b / n_l, max_b q_b / q_max) of the budget rows, the normalised
+fixed-point iteration q <- f(q) / ||f(q)|| converges to the unique q* with f(q*) = lambda* q*, ||q*|| = 1
+(Krause, "Concave Perron-Frobenius theory and applications", Nonlinear Analysis 2001; Cavalcante, Shen and
+Stanczak, IEEE TSP 2016), and t* = 1 / lambda* is the max-min SINR (Tan, Chiang and Srikant, "Fast algorithms
+and performance bounds for sum rate maximization in wireless networks", IEEE/ACM ToN 2013, for max-min
+weighted SINR under several linear power constraints). Every beam then has SINR t*, and q* = t* f(q*) is the
+least fixed point of the standard interference function t* f (Yates, IEEE JSAC 1995): the least-power powers
+reaching t*, the point the bisection path's LP returns. One sparse product per iteration.
 """
 
 from __future__ import annotations
@@ -81,6 +92,45 @@ def power_maxmin(s_bb: np.ndarray, s_cross: sp.spmatrix, i_fixed: np.ndarray, sa
     return np.asarray(q.value), float(t.value), info
 
 
+def fixed_point_maxmin(s_bb: np.ndarray, s_cross: sp.spmatrix, i_fixed: np.ndarray, sat: np.ndarray,
+                       q_max: float = 2.0, tol: float = 1e-10, max_iterations: int = 100_000):
+    """(q [b] or None, t, SolveInfo) of the max-min SINR power program for one slot by the normalised
+    fixed-point iteration (module docstring); arguments as ``power_maxmin``. Status "optimal" when the relative
+    change of q falls below ``tol``, "iteration_limit" after ``max_iterations`` (the last point, feasible),
+    "numerical_error" on a non-finite iterate."""
+    t0 = time.perf_counter()
+    C = sp.csr_matrix(s_cross, dtype=float).tolil()
+    C.setdiag(0)
+    CT = C.tocsr().T.tocsr()
+    s_bb = np.asarray(s_bb, dtype=float)
+    base = (1.0 + np.asarray(i_fixed, dtype=float)) / s_bb
+    _, sat_idx = np.unique(sat, return_inverse=True)
+    n_l = np.bincount(sat_idx).astype(float)
+
+    def norm(q):
+        return max(float((np.bincount(sat_idx, weights=q) / n_l).max()), float(q.max()) / q_max)
+
+    q = np.ones(s_bb.size)
+    q /= norm(q)
+    status, it = "iteration_limit", 0
+    for it in range(1, max_iterations + 1):
+        y = base + (CT @ q) / s_bb
+        c = norm(y)
+        qn = y / c
+        if not np.all(np.isfinite(qn)):
+            return None, np.nan, SolveInfo(solver="fixed_point", status="numerical_error", iterations=it,
+                                           solve_s=time.perf_counter() - t0)
+        done = float(np.max(np.abs(qn - q) / qn)) <= tol
+        q = qn
+        if done:
+            status = "optimal"
+            break
+    t = float((q * s_bb / (1.0 + i_fixed + CT @ q)).min())
+    info = SolveInfo(solver="fixed_point", status=status, objective=t, bound=t, solve_s=time.perf_counter() - t0,
+                     iterations=it)
+    return q, t, info
+
+
 def _lp_parts(s_cross, sat):
     """Dense coupling C [j, b] without its diagonal, and the satellite power-budget rows A q <= b."""
     C = np.asarray(sp.csr_matrix(s_cross).toarray(), dtype=float)
@@ -135,8 +185,17 @@ def slot_instance(snap, lit_links: np.ndarray, coupling_floor: float = 1e-3):
 
 
 def allocate(s_bb, s_cross, i_fixed, sat, q_max=2.0, solver="clarabel", method="gp_then_bisection"):
-    """(q, t, status text, SolveInfo of the GP): the GP, and bisection when the GP is not optimal (or
-    method = "bisection")."""
+    """(q, t, status text, SolveInfo of the GP): the fixed-point iteration (method = "fixed_point", then
+    bisection if it does not converge), the GP, and bisection when the GP is not optimal (or method =
+    "bisection")."""
+    if method == "fixed_point":
+        q, t, info = fixed_point_maxmin(s_bb, s_cross, i_fixed, sat, q_max)
+        if info.status == "optimal":
+            return q, t, "fixed_point optimal", info
+        method = "bisection"  # the exact fallback
+        status_fp = info.status
+    else:
+        status_fp = ""
     info = SolveInfo(solver=solver, status="skipped")
     if method in ("gp", "gp_then_bisection"):
         q, t, info = power_maxmin(s_bb, s_cross, i_fixed, sat, q_max, solver)
@@ -147,7 +206,8 @@ def allocate(s_bb, s_cross, i_fixed, sat, q_max=2.0, solver="clarabel", method="
     q = _feasible_q(t, s_bb, s_cross, i_fixed, sat, q_max)
     info = SolveInfo(solver="highs", status="optimal" if q is not None else "infeasible", objective=t, bound=t,
                      solve_s=info.solve_s + time.perf_counter() - t0)
-    return q, t, f"gp {info.status if method != 'bisection' else 'skipped'}; bisection", info
+    head = f"fixed_point {status_fp}" if status_fp else f"gp {info.status if method != 'bisection' else 'skipped'}"
+    return q, t, f"{head}; bisection", info
 
 
 def _feasible_q(t, s_bb, s_cross, i_fixed, sat, q_max):

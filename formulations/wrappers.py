@@ -23,8 +23,11 @@ BASES = ("round_robin", "greedy", "illumination_lp", "illumination_lp_maxmin", "
 @dataclass(frozen=True)
 class PowerOptions:
     base: str = _opt("illumination_lp", "Scheme whose illumination pattern gets the powers.", choices=BASES)
-    method: str = _opt("gp_then_bisection", "GP (cvxpy DGP), bisection (LP feasibility), or GP with bisection"
-                       " when the GP is not optimal.", choices=("gp", "bisection", "gp_then_bisection"))
+    method: str = _opt("fixed_point", "fixed_point = the normalised fixed-point iteration of max-min SINR balancing"
+                       " (formulations/power.py: the same optimum as the bisection to 1e-8 on toys, in about 30 sparse"
+                       " products a slot; bisection if it does not converge); gp = the geometric program (cvxpy DGP);"
+                       " bisection = LP feasibility; gp_then_bisection = the GP, bisection when it is not optimal.",
+                       choices=("fixed_point", "gp", "bisection", "gp_then_bisection"))
     max_power_share: float = _opt(2.0, "Per-beam amplifier limit, in nominal beam powers.", lo=1.0, hi=100.0)
     coupling_floor: float = _opt(1e-2, "Couplings (SNR at nominal power) below this are folded into the fixed"
                                  " interference at nominal power, to keep the program sparse.", lo=0.0, hi=1.0)
@@ -60,7 +63,8 @@ class PowerMaxMin:
                 share[f, tl] = np.maximum(q, 0.0)
                 objs.append(t)
         ok = all(s.endswith("optimal") or s.endswith("bisection") for s in statuses)
-        info = SolveInfo(solver="clarabel+highs", status="; ".join(sorted(set(statuses))) or "no lit beams",
+        solver = "fixed_point" if o.method == "fixed_point" else "clarabel+highs"
+        info = SolveInfo(solver=solver, status="; ".join(sorted(set(statuses))) or "no lit beams",
                          objective=float(np.min(objs)) if objs else np.nan, bound=float(np.min(objs)) if objs else np.nan,
                          compile_s=dec.info.compile_s, solve_s=dec.info.solve_s + solve_s, iterations=len(statuses))
         del ok

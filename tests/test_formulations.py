@@ -250,3 +250,51 @@ def test_power_allocate_bisection_equals_gp():
     assert st1 == "gp optimal" and st2.endswith("bisection")
     assert t1 == pytest.approx(t2, rel=1e-4)
     assert (q2 * s_bb / (1 + C.T @ q2)).min() == pytest.approx(t2, rel=1e-4)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 9), q_max=st.sampled_from([1.0, 1.5, 2.0, 10.0]))
+def test_power_fixed_point_is_the_max_min_optimum_with_the_least_power(seed, n, q_max):
+    # the normalised fixed-point iteration (Krause 2001; Tan, Chiang and Srikant 2013) against the exact
+    # bisection on t with LP feasibility, and against the LP's least-total-power powers at that t (Yates 1995)
+    import scipy.sparse as sp
+
+    from lmcsn_opt.formulations.power import _feasible_q, bisection_maxmin, fixed_point_maxmin
+
+    rng = np.random.default_rng(seed)
+    s_bb = rng.uniform(1, 50, n)
+    C = rng.uniform(0, 3, (n, n)) * (rng.random((n, n)) < 0.6)
+    np.fill_diagonal(C, 0)
+    i_fixed = rng.uniform(0, 2, n)
+    sat = rng.integers(0, 3, n)
+    q, t, info = fixed_point_maxmin(s_bb, sp.csr_matrix(C), i_fixed, sat, q_max)
+    assert info.status == "optimal" and info.solver == "fixed_point"
+    ref = bisection_maxmin(s_bb, C, i_fixed, sat, q_max, tol=1e-11)
+    assert t == pytest.approx(ref, rel=1e-6)
+    sinr = q * s_bb / (1 + i_fixed + C.T @ q)
+    assert np.allclose(sinr, t, rtol=1e-8)  # every beam at the common SINR
+    assert np.all(q <= q_max * (1 + 1e-9))
+    for l in np.unique(sat):
+        assert q[sat == l].sum() <= (sat == l).sum() * (1 + 1e-9)
+    least = _feasible_q(ref * (1 - 1e-7), s_bb, sp.csr_matrix(C), i_fixed, sat, q_max)
+    assert least is not None and np.allclose(q, least, rtol=1e-4, atol=1e-6)
+
+
+def test_power_fixed_point_without_convergence_falls_back_to_bisection(monkeypatch):
+    import scipy.sparse as sp
+
+    from lmcsn_opt.formulations import power
+
+    rng = np.random.default_rng(3)
+    s_bb, C = rng.uniform(3, 30, 5), rng.uniform(0, 1, (5, 5))
+    np.fill_diagonal(C, 0)
+    sat = np.array([0, 0, 1, 1, 1])
+    q, t, info = power.fixed_point_maxmin(s_bb, sp.csr_matrix(C), np.zeros(5), sat, max_iterations=2)
+    assert info.status == "iteration_limit" and info.iterations == 2 and q is not None
+    bad = power.fixed_point_maxmin(np.full(5, np.nan), sp.csr_matrix(C), np.zeros(5), sat)
+    assert bad[0] is None and bad[2].status == "numerical_error"
+    real = power.fixed_point_maxmin
+    monkeypatch.setattr(power, "fixed_point_maxmin", lambda *a, **k: real(*a, max_iterations=2))
+    q2, t2, status, _ = power.allocate(s_bb, sp.csr_matrix(C), np.zeros(5), sat, method="fixed_point")
+    assert status == "fixed_point iteration_limit; bisection"
+    assert t2 == pytest.approx(real(s_bb, sp.csr_matrix(C), np.zeros(5), sat)[1], rel=1e-4)
