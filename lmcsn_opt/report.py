@@ -987,9 +987,13 @@ def regenerate(out: Path, study, scenarios: list, schemes: list, n_snapshots: di
     atomic_write_text(out / "decisions.csv", decisions_csv(solve_rows))
     files.append("decisions.csv")
     if results is not None:
-        from .results import write_results
+        import json
 
-        files += write_results(Path(results), rows, solve_rows, command)
+        from .results import wall_note, write_results
+
+        mpath = out / "manifest.json"
+        note = wall_note(json.loads(mpath.read_text())) if mpath.exists() else ""
+        files += write_results(Path(results), rows, solve_rows, command, note)
     atomic_write_text(out / "summary.html", summary_html(out, rows, extras, figs, info, captions))
     files.append("summary.html")
     for extra in ("solvers.csv", "solvers.md", "solvers.tex"):

@@ -97,3 +97,14 @@ def test_figure_keeps_each_scheme_one_style_and_names_every_scheme(tmp_path, mon
     assert set(p_full) == {"round_robin", "illumination_sca_pf"} and set(p_hot) == {"bandwidth_pf", "illumination_sca_pf"}
     assert p_hot["illumination_sca_pf"] == p_full["illumination_sca_pf"]  # one style in both panels
     assert len({style[s] for s in style}) == 3  # and a style of its own per scheme
+
+
+def test_the_results_page_states_the_run_wall_time():
+    # issue 27 item 5: the measured wall time at the top of the page, from the run's manifest
+    note = results.wall_note({"simulate_wall_s": 9000.0, "report_wall_s": 120.0, "workers": 2,
+                              "started_utc": "2026-12-18T18:42:35+00:00"})
+    assert note.startswith("The run: 2.50 h of wall time to simulate (150 min; the tables and figures after it 2 min)")
+    assert "--workers 2, started 2026-12-18 18:42 UTC" in note
+    assert results.wall_note({}) == ""
+    md = results.results_markdown(_rows(), [], "cmd", None, note)
+    assert md.splitlines()[3] == note
