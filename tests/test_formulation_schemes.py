@@ -172,3 +172,39 @@ def test_sca_assoc_scheme_chooses_links_one_per_cell_and_slot():
     assert (pts.snr <= S.mean(axis=1) * (1 + 1e-9)).all()  # Jensen: the mean SE is at most the SE of the mean
     assert (pts.snr[clear] >= S[clear].min(axis=1) * (1 - 1e-9)).all()
     assert np.median(pts.snr / inst.snr) < 1.0  # the centre overstates the cell (the beam's roll-off)
+
+
+def test_sca_warm_start_chain_starts_the_second_snapshot_from_the_mapped_first(monkeypatch):
+    # issue 27: with warm_start, the second snapshot's MM starts from the first snapshot's shares mapped by
+    # (cell, satellite) (sca.warm_start), with the cold start as its floor; the state carries the labels
+    from lmcsn_opt.formulations import sca
+
+    cfg = config.load_study(ROOT / "studies" / "opt_vs_heuristics.toml").scenario("full_buffer__seed=20241212")
+    cfg = dataclasses.replace(cfg, area=dataclasses.replace(cfg.area, lat_min_deg=28.0, lat_max_deg=38.0,
+                                                            lon_min_deg=95.0, lon_max_deg=105.0))
+    scene = snapshot.build_scene(cfg)
+    eph = orbits.ephemeris_from_config(cfg, 2)
+    c = _with(cfg, "illumination_sca_pf", warm_start=True, max_rounds=2)
+    impl = scheme.make("illumination_sca_pf", c)
+    snaps = [snapshot.build_snapshot(scene, eph, i) for i in (0, 1)]
+    dec0, st0 = impl.decide(snaps[0], None)
+    assert isinstance(st0, sca.ScaState) and "warm start" not in dec0.info.stop
+    seen = {}
+    real = sca.solve_sca
+
+    def spy(inst, **kw):
+        seen.update(kw, inst=inst)
+        return real(inst, **kw)
+
+    monkeypatch.setattr(sca, "solve_sca", spy)
+    dec1, st1 = impl.decide(snaps[1], st0)
+    monkeypatch.undo()
+    inst = seen["inst"]
+    _, links = sca.sinr_instance(snaps[1], c, 1, "centre", 3)
+    cell, sat_id = sca.link_labels(snaps[1], links)
+    cold = sca.best_start(inst, 3, impl.options.tie_break, impl.options.fairness_alpha)
+    want, carried = sca.warm_start(inst, cell, sat_id, st0, 3, cold)
+    assert carried > 0 and np.array_equal(seen["x0"], want) and np.array_equal(seen["floor"], cold)
+    assert f"warm start ({carried} of {inst.n} links)" in dec1.info.stop
+    assert np.array_equal(st1.cell, cell) and np.array_equal(st1.sat_id, sat_id)
+    check_frame(snaps[1], dec1.alpha, strict=False)
