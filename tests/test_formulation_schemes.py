@@ -208,3 +208,19 @@ def test_sca_warm_start_chain_starts_the_second_snapshot_from_the_mapped_first(m
     assert f"warm start ({carried} of {inst.n} links)" in dec1.info.stop
     assert np.array_equal(st1.cell, cell) and np.array_equal(st1.sat_id, sat_id)
     check_frame(snaps[1], dec1.alpha, strict=False)
+
+
+def test_sca_first_order_failure_is_recorded_and_falls_back(snap_cfg, monkeypatch):
+    # the first-order path's failures end as the cvxpy path's do: a round without a point and no retry leaves
+    # the snapshot to the fallback baseline, with the status recorded
+    from lmcsn_opt.formulations import sca
+    from lmcsn_opt.formulations import surrogate_solver as ss
+
+    cfg, snap = snap_cfg
+    rr, _ = scheme.make("round_robin", cfg).decide(snap, None)
+    monkeypatch.setattr(sca, "solve_first_order",
+                        lambda t, **kw: ss.FirstOrderOutcome("numerical_error", None, np.nan, 1, 0.0, []))
+    c = _with(cfg, "illumination_sca_pf", solver="first_order", retry_solver="none")
+    dec, _ = scheme.make("illumination_sca_pf", c).decide(snap, None)
+    assert dec.info.status == "numerical_error; fallback round_robin" and dec.info.solver == "first_order"
+    assert np.array_equal(dec.alpha, rr.alpha)
