@@ -330,15 +330,15 @@ def test_polish_turns_a_co_lit_frame_into_the_alternation_and_lights_an_idle_bea
 
 @settings(max_examples=16, deadline=None)
 @given(seed=st.integers(0, 10_000), alpha=st.sampled_from([1.0, 0.5, 0.0]),
-       floor=st.sampled_from([0.0, 0.01, 0.5, np.inf]))
-def test_polish_never_lowers_the_frame_value_and_keeps_its_constraints(seed, alpha, floor):
+       floor=st.sampled_from([0.0, 0.01, 0.5, np.inf]), method=st.sampled_from(["reference", "compiled"]))
+def test_polish_never_lowers_the_frame_value_and_keeps_its_constraints(seed, alpha, floor, method):
     # whatever the floor between exactly screened and linearised victims (0: all exact, inf: all first order),
-    # the exact check keeps every change an improvement
+    # the exact check keeps every change an improvement; the numpy search and the compiled one alike
     inst = grouped_instance(seed % 11, n_cells=9, demand=bool(seed % 2))
     rng = np.random.default_rng(seed)
     x = sca.feasible(inst, rng.uniform(0, 1, (inst.n, 3)) * (inst.weight[inst.cell] > 0)[:, None])
     A = sca.round_types(inst, x, 3)
-    A2, changes = sca.polish_frame(inst, A, alpha, passes=50, exact_floor=floor, refresh=3)
+    A2, changes = sca.polish_frame(inst, A, alpha, passes=50, exact_floor=floor, refresh=3, method=method)
     before, after = sca.fair_value(inst, A.T, alpha), sca.fair_value(inst, A2.T, alpha)
     assert after >= before - 1e-9 * abs(before)
     assert (changes > 0) == (not np.array_equal(A, A2))
@@ -346,7 +346,20 @@ def test_polish_never_lowers_the_frame_value_and_keeps_its_constraints(seed, alp
         assert np.bincount(inst.sat[A2[f]], minlength=3).max(initial=0) <= inst.beams_per_sat
         assert np.bincount(inst.cell[A2[f]], minlength=inst.n_cells).max(initial=0) <= 1
     assert not A2[:, inst.weight[inst.cell] == 0].any()  # cells without UEs stay dark
-    assert sca.polish_frame(inst, A2, alpha, passes=1, exact_floor=floor)[1] == 0  # a further pass finds nothing
+    assert sca.polish_frame(inst, A2, alpha, passes=1, exact_floor=floor, method=method)[1] == 0  # nothing left
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("alpha", [1.0, 0.5])
+def test_compiled_polish_reaches_the_reference_polish_value_on_toys(seed, alpha):
+    # frame_kernels.polish_passes screens a move as separable in its two slots; on these toys (strong coupling,
+    # every victim screened exactly) it makes the reference's moves and ends at its value
+    inst = grouped_instance(seed) if seed % 2 else random_instance(seed)
+    res = sca.solve_sca(inst, K=3, max_rounds=5, solver="first_order")
+    A = sca.round_types(inst, res.x, 4)
+    ref, _ = sca.polish_frame(inst, A, alpha, 20)
+    got, _ = sca.polish_frame(inst, A, alpha, 20, method="compiled")
+    assert sca.fair_value(inst, got.T, alpha) == pytest.approx(sca.fair_value(inst, ref.T, alpha), rel=1e-9)
 
 
 @pytest.mark.parametrize("alpha,demand", [(1.0, False), (0.5, False), (0.0, False), (1.0, True), (0.5, True)])
