@@ -970,7 +970,7 @@ class ScaOptions:
                             " (warm_start: a cell whose carried shares are under half its cold start's starts cold;"
                             " the result never ends below the cold start); false: every snapshot from the cold start."
                             " Measured on full_buffer snapshots 1-3 of illumination_sca_pf_assoc: warm, 3-11 rounds"
-                            " ending 1-4 % below the cold spread start's 8-9 (docs/MODEL.md), so off by default.")
+                            " ending 2-4 % below the cold spread start's 8-9 (docs/MODEL.md), so off by default.")
     tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
                             " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
                             " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
