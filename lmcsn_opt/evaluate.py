@@ -306,7 +306,22 @@ def share_schedule(rate: np.ndarray, shares: np.ndarray, remaining: np.ndarray, 
                    slot_s: float):
     """Static band shares: in every slot each UE with data gets share_i of its lit beam's rate (the
     share of a UE whose data runs out is not handed to others within the snapshot).
-    Returns (served bits [ue], slots with data [ue], avg unchanged)."""
+    Returns (served bits [ue], slots with data [ue], avg unchanged); ``remaining`` is consumed in place.
+    Compiled (kernels.share_slots), bit-identical to share_schedule_reference (tests/test_kernels.py)."""
+    from .kernels import share_slots
+
+    served = np.zeros(rate.shape[1])
+    active = np.zeros(rate.shape[1])
+    if not isinstance(remaining, np.ndarray) or remaining.dtype != np.float64:
+        raise TypeError("remaining must be a float64 array (it is consumed in place)")
+    share_slots(np.ascontiguousarray(rate, dtype=np.float64), np.ascontiguousarray(shares, dtype=np.float64),
+                remaining, int(n_slots), float(slot_s), served, active)
+    return served, active, np.asarray(avg, dtype=float)
+
+
+def share_schedule_reference(rate: np.ndarray, shares: np.ndarray, remaining: np.ndarray, avg: np.ndarray,
+                             n_slots: int, slot_s: float):
+    """The numpy slot loop of share_schedule (the reference its kernel is held to)."""
     F = rate.shape[0]
     served = np.zeros(rate.shape[1])
     active = np.zeros(rate.shape[1])

@@ -280,3 +280,27 @@ def pf_events(rate_g, cell_gstart, group_ustart, group_live, heap, scaled_avg, r
         e = 1.0 / inv_e
         for x in range(group_ustart[g0], group_ustart[g1]):
             scaled_avg[heap[x]] *= e
+
+
+@njit(cache=True, nogil=True)
+def share_slots(rate, shares, remaining, n_slots, slot_s, served, active):
+    """Static band shares over n_slots slots (evaluate.share_schedule): each UE with data gets share x its lit
+    beam's rate in every slot (frame slot t mod F); UE by UE, the same operations in the same order as the
+    numpy slot loop (evaluate.share_schedule_reference), so bit-identical. rate [F, ue]; remaining, served,
+    active [ue] updated in place."""
+    F = rate.shape[0]
+    for i in range(shares.size):
+        rem = remaining[i]
+        got = served[i]
+        act = active[i]
+        for t in range(n_slots):
+            if rem > 0:
+                act += 1.0
+                b = rate[t % F, i] * shares[i] * slot_s
+                if b > rem:
+                    b = rem
+                rem -= b
+                got += b
+        remaining[i] = rem
+        served[i] = got
+        active[i] = act

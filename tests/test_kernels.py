@@ -209,3 +209,19 @@ def test_hop_wait_vectorised_is_the_loop(seed, F, C, p):
 
     lit = np.random.default_rng(seed).random((F, C)) < p
     assert np.array_equal(hop_wait_slots(lit), _hop_wait_loop(lit), equal_nan=True)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), F=st.integers(1, 8), n=st.integers(1, 200), n_slots=st.integers(1, 600),
+       backlog=st.floats(0.0, 1.0))
+def test_share_kernel_is_the_numpy_slot_loop_bit_for_bit(seed, F, n, n_slots, backlog):
+    # bandwidth_pf's static shares (evaluate.share_schedule, compiled) against its numpy slot loop: the same bits
+    # served, slots with data and remaining data, with full-buffer (inf), finite and empty queues mixed
+    rng = np.random.default_rng(seed)
+    rate = rng.uniform(0, 2e6, (F, n)) * (rng.random((F, n)) < 0.7)
+    shares = rng.uniform(0, 1, n)
+    rem = np.where(rng.random(n) < backlog, np.inf, rng.uniform(0, 3e4, n) * (rng.random(n) < 0.9))
+    r1, r2 = rem.copy(), rem.copy()
+    got = evaluate.share_schedule(rate, shares, r1, np.ones(n), n_slots, 1e-3)
+    ref = evaluate.share_schedule_reference(rate, shares, r2, np.ones(n), n_slots, 1e-3)
+    assert all(np.array_equal(a, b) for a, b in zip(got, ref)) and np.array_equal(r1, r2)
