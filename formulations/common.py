@@ -66,8 +66,8 @@ def conflict_cliques(conflicts, cells: np.ndarray | None = None) -> tuple:
     n = g.shape[0]
     keep = np.zeros(n, dtype=bool)
     keep[np.arange(n) if cells is None else cells] = True
-    nb = [set(g.indices[g.indptr[i]:g.indptr[i + 1]]) & set(np.flatnonzero(keep)) if keep[i] else set()
-          for i in range(n)]
+    kept = set(np.flatnonzero(keep))  # once (it was rebuilt for every cell: most of link_data's time)
+    nb = [set(g.indices[g.indptr[i]:g.indptr[i + 1]]) & kept if keep[i] else set() for i in range(n)]
     out, covered = [], set()
     for i in range(n):
         for j in nb[i]:
