@@ -187,30 +187,13 @@ def serving_links(snap, cfg=None) -> np.ndarray:
     return balanced_links(snap)
 
 
-_BALANCED_LAST: dict = {"key": None, "links": None}  # the last snapshot's association (balanced_links)
-
-
 def balanced_links(snap) -> np.ndarray:
     """[cell] the balanced association (module docstring): each target cell on one of its candidate
     links, target satellites first, minimising sum_s load_s^2 and then the total slant range.
 
     Min-cost flow cell -> link -> satellite, with the k-th cell of satellite s costing k (so the total is
     sum_s load_s (load_s + 1) / 2) plus a tie-break below 1 in total; scipy's HiGHS dual simplex returns
-    a vertex, which is integral because the equality matrix is totally unimodular.
-
-    Every scheme of a chain asks for the association of the same snapshot (its copies with each scheme's
-    demand share the geometry's arrays): the last answer is kept, keyed by those arrays themselves (held, so
-    their identity cannot be reused), and returned as a copy."""
-    key = (snap.link_cell, snap.link_row, snap.slant_m, getattr(snap, "sat_target", None), snap.n_target_links)
-    last = _BALANCED_LAST["key"]
-    if last is not None and all(a is b for a, b in zip(last[:4], key[:4])) and last[4] == key[4]:
-        return _BALANCED_LAST["links"].copy()
-    out = _balanced_links(snap)
-    _BALANCED_LAST.update(key=key, links=out.copy())
-    return out
-
-
-def _balanced_links(snap) -> np.ndarray:
+    a vertex, which is integral because the equality matrix is totally unimodular."""
     nc = snap.scene.n_cells
     nt = snap.n_target_links
     out = -np.ones(nc, dtype=np.int64)
