@@ -1,4 +1,4 @@
-"""Heuristic user-plane schemes, registered on import (in this order): round_robin, greedy."""
+"""Heuristic user-plane schemes (round_robin, greedy) and the beam-hopping frame they share (hopping.py).
 
-from . import round_robin  # noqa: F401  (first: the reference baseline)
-from . import greedy  # noqa: F401,I001
+Every module here is imported by the registry (lmcsn_opt.scheme.registry), so a new heuristic is one file
+with an ``@register`` class: nothing to add to this package."""

@@ -6,20 +6,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lmcsn_opt.config import _opt
+from lmcsn_opt.options import option
 from lmcsn_opt.scheme import Decision, register
 
-from .hopping import _neighbours, _SlotState, add_background, avoids, frame_length, serving_links
+from .hopping import neighbours, SlotState, add_background, avoids, frame_length, serving_links
 
 
 @dataclass(frozen=True)
 class GreedyOptions:
-    priority: str = _opt("unmet_bits", "Order of the cells in each slot: most unmet bits first, or most unmet"
+    priority: str = option("unmet_bits", "Order of the cells in each slot: most unmet bits first, or most unmet"
                          " slots (unmet bits over the bits one lit slot delivers) first.",
                          choices=("unmet_bits", "unmet_slots"))
 
 
-@register("greedy", GreedyOptions)
+@register("greedy", GreedyOptions, fallback=True, base=True)
 class Greedy:
     """Demand-first hopping over a frame of the round-robin length (hopping.frame_length), with the study's
     association and avoidance rule: each slot, every satellite lights, among its cells with unmet demand,
@@ -47,7 +47,7 @@ class Greedy:
         alpha = np.zeros((F, snap.n_links), dtype=bool)
         strict = cfg.user_plane.avoidance == "strict"
         passes = (0, 1, 2) if cfg.user_plane.avoidance == "intra_satellite" else (2,)
-        nb = None if strict else _neighbours(snap)
+        nb = None if strict else neighbours(snap)
         B = cfg.service_beams.beams_per_satellite
         for f in range(F):
             if self.options.priority == "unmet_bits":
@@ -57,7 +57,7 @@ class Greedy:
             order = np.argsort(-prio, kind="stable")
             order = order[(unmet[order] > 0) & (per_slot[order] > 0)]  # cells with something to send
             if strict:
-                st = _SlotState(snap)
+                st = SlotState(snap)
                 for i in order:
                     l = links[i]
                     if st.can(l):

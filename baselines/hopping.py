@@ -70,7 +70,7 @@ def check_frame(snap, alpha: np.ndarray, strict: bool = True, intra: bool = Fals
         assert sub.nnz == 0, f"slot {f}: {sub.nnz // 2} pairs of lit cells closer than the exclusion distance"
 
 
-class _SlotState:
+class SlotState:
     """Per-slot budgets and blocked cells, seeded from a prior pattern."""
 
     def __init__(self, snap, prior_row=None):
@@ -126,7 +126,7 @@ def round_robin_frame(snap, links: np.ndarray, offset: int = 0, max_slots: int |
     while pending.any():
         if max_slots is not None and f >= max_slots:
             break
-        st = _SlotState(snap, prior[f] if f < n_prior else None)
+        st = SlotState(snap, prior[f] if f < n_prior else None)
         lit = np.zeros(L, dtype=bool) if f >= n_prior else prior[f].copy()
         # longest-waiting first, then satellites in a rotating turn, then each satellite's queue order
         order = np.lexsort((pos, (qi + f + offset) % n_q, -w))
@@ -284,7 +284,7 @@ def avoids(p: int, c: int, s: int, owner: list, nb: list) -> bool:
     return True
 
 
-def _neighbours(snap) -> list:
+def neighbours(snap) -> list:
     conf = snap.scene.conflicts.tocsr()
     ind, ptr = conf.indices.tolist(), conf.indptr.tolist()
     return [ind[ptr[c]:ptr[c + 1]] for c in range(conf.shape[0])]

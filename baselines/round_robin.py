@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lmcsn_opt.config import _opt
+from lmcsn_opt.options import option
 from lmcsn_opt.scheme import Decision, register
 
 from .hopping import hopping_frame, serving_links
@@ -14,11 +14,11 @@ from .hopping import hopping_frame, serving_links
 
 @dataclass(frozen=True)
 class RoundRobinOptions:
-    skip_empty_cells: bool = _opt(False, "Leave cells without queued bits out of the cycle (classic round robin"
+    skip_empty_cells: bool = option(False, "Leave cells without queued bits out of the cycle (classic round robin"
                                   " lights every cell).")
 
 
-@register("round_robin", RoundRobinOptions)
+@register("round_robin", RoundRobinOptions, fallback=True, base=True)
 class RoundRobin:
     """Each target cell served by the satellite of the study's association (user_plane.association); every
     satellite visits its cells in turn. Under the default avoidance (intra_satellite) every satellite lights

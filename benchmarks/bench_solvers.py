@@ -28,7 +28,7 @@ def main():
     keep_freed_memory()
     cfg = config.load_study(ROOT / "studies" / "paper.toml").scenario("ue100")
     t0 = time.perf_counter()
-    rows = compare.compare(cfg, compare.FORMULATIONS, installed_solvers(), args.snapshots)
+    rows = compare.compare(cfg, compare.formulations(), installed_solvers(), args.snapshots)
     total = time.perf_counter() - t0
     compile_s = [r["compile_s"] for r in rows if r["status"] == "optimal"]
     text = (f"Paper study, scenario ue100, {args.snapshots} snapshots (7047 target links, 4503 clique rows per"

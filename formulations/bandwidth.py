@@ -22,7 +22,7 @@ def pf_shares(group: np.ndarray, weights: np.ndarray | None = None, solver: str 
     """(shares [ue], SolveInfo): the PF split of each group's (beam's) resource among its members."""
     import cvxpy as cp
 
-    from .common import _CVXPY_NAME, installed_solvers, solver_output, solvers_verbose
+    from .common import CVXPY_NAME, installed_solvers, solver_output, solvers_verbose
 
     n = group.size
     w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
@@ -37,7 +37,7 @@ def pf_shares(group: np.ndarray, weights: np.ndarray | None = None, solver: str 
     t0 = time.perf_counter()
     try:
         with solver_output(solvers_verbose()):  # solver banners reach stdout only with --verbose
-            prob.solve(solver=getattr(cp, _CVXPY_NAME[solver]))
+            prob.solve(solver=getattr(cp, CVXPY_NAME[solver]))
     except cp.error.SolverError as exc:
         return None, SolveInfo(solver=solver, status=f"solver_error: {str(exc)[:60]}")
     st = prob.solver_stats

@@ -25,14 +25,14 @@ from dataclasses import dataclass
 import numpy as np
 
 SOLVERS = ("clarabel", "osqp", "highs", "scs")
-_CVXPY_NAME = {"clarabel": "CLARABEL", "osqp": "OSQP", "highs": "HIGHS", "scs": "SCS"}
+CVXPY_NAME = {"clarabel": "CLARABEL", "osqp": "OSQP", "highs": "HIGHS", "scs": "SCS"}
 
 
 def installed_solvers() -> tuple[str, ...]:
     import cvxpy as cp
 
     have = set(cp.installed_solvers())
-    return tuple(s for s in SOLVERS if _CVXPY_NAME[s] in have)
+    return tuple(s for s in SOLVERS if CVXPY_NAME[s] in have)
 
 
 @dataclass(frozen=True)
@@ -248,7 +248,7 @@ def solve(problem, solver: str, time_limit_s: float, warm_start: bool = False, v
     t0 = time.perf_counter()
     try:
         with solver_output(verbose):
-            problem.solve(solver=getattr(cp, _CVXPY_NAME[solver]), warm_start=warm_start, verbose=verbose, **opts)
+            problem.solve(solver=getattr(cp, CVXPY_NAME[solver]), warm_start=warm_start, verbose=verbose, **opts)
     except cp.error.SolverError as exc:
         wall = time.perf_counter() - t0
         return SolveOutcome(f"solver_error: {str(exc).splitlines()[0][:80]}", None, float("nan"), 0.0, wall, wall, 0)

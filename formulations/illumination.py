@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from lmcsn_opt.config import _opt
-from lmcsn_opt.scheme import Decision, SolveInfo, register
+from lmcsn_opt.options import option
+from lmcsn_opt.scheme import Decision, SolveInfo, fallback_schemes, make, register
 
 from .common import LinkData, installed_solvers, link_data, solve
 from .rounding import round_pattern
@@ -47,12 +47,12 @@ SUITS = {  # which solvers each objective suits (exponential cone: Clarabel or S
 MBIT = 1e6
 
 
-def _incidence(groups: np.ndarray, n_groups: int) -> sp.csr_matrix:
+def incidence(groups: np.ndarray, n_groups: int) -> sp.csr_matrix:
     n = groups.size
     return sp.csr_matrix((np.ones(n), (groups, np.arange(n))), shape=(n_groups, n))
 
 
-def _clique_matrix(data: LinkData) -> sp.csr_matrix:
+def clique_matrix(data: LinkData) -> sp.csr_matrix:
     if not data.cliques:
         return sp.csr_matrix((0, data.n))
     members = [np.flatnonzero(np.isin(data.cell, q)) for q in data.cliques]
@@ -79,10 +79,10 @@ def build_relaxation(data: LinkData, objective: str, osqp_reg: float = 0.0):
         raise ValueError(f"unknown objective {objective!r}; allowed: {', '.join(OBJECTIVES)}")
     n, nc = data.n, data.n_cells
     x = cp.Variable(n, bounds=[0, 1], name="x")
-    A_cell = _incidence(data.cell, nc)
+    A_cell = incidence(data.cell, nc)
     n_sat = int(data.sat.max(initial=-1)) + 1
-    cons = [_incidence(data.sat, n_sat) @ x <= data.beams_per_sat, A_cell @ x <= 1]
-    Q = _clique_matrix(data)
+    cons = [incidence(data.sat, n_sat) @ x <= data.beams_per_sat, A_cell @ x <= 1]
+    Q = clique_matrix(data)
     if Q.shape[0]:
         cons.append(Q @ x <= 1)
     r = cp.Parameter(n, nonneg=True, name="rate_mbit")
@@ -135,15 +135,15 @@ def objective_value(objective: str, data: LinkData, x: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class IlluminationOptions:
-    objective: str = _opt("max_served", "Objective of the relaxation.", choices=OBJECTIVES)
-    solver: str = _opt("clarabel", "Solver (cvxpy): clarabel, osqp (QP form), highs, scs.",
+    objective: str = option("max_served", "Objective of the relaxation.", choices=OBJECTIVES)
+    solver: str = option("clarabel", "Solver (cvxpy): clarabel, osqp (QP form), highs, scs.",
                        choices=("clarabel", "osqp", "highs", "scs"))
-    fallback: str = _opt("round_robin", "Baseline used when the solve fails, is inaccurate, times out or the"
-                         " solver is not installed.", choices=("round_robin", "greedy"))
-    time_limit_s: float = _opt(60.0, "Solver time limit.", "s", lo=0.0, lo_open=True)
-    osqp_regularization: float = _opt(1e-3, "Weight eps of the -eps ||x||^2 term given to OSQP (a QP solver: the"
+    fallback: str = option("round_robin", "Baseline used when the solve fails, is inaccurate, times out or the"
+                         " solver is not installed.", choices=fallback_schemes)
+    time_limit_s: float = option(60.0, "Solver time limit.", "s", lo=0.0, lo_open=True)
+    osqp_regularization: float = option(1e-3, "Weight eps of the -eps ||x||^2 term given to OSQP (a QP solver: the"
                                       " pure LP needs >20,000 iterations, cvxpy PR #871).", lo=0.0, hi=1e3)
-    warm_start: bool = _opt(False, "cvxpy warm start on re-solves (it can make HiGHS slower: SOLVER-NOTES.md).")
+    warm_start: bool = option(False, "cvxpy warm start on re-solves (it can make HiGHS slower: SOLVER-NOTES.md).")
 
 
 class _Relaxed:
@@ -164,6 +164,19 @@ class _Relaxed:
         build_s = time.perf_counter() - t0
         set_values(self._built, data)
         return self._built, build_s
+
+    @staticmethod
+    def suitable_solvers(options: IlluminationOptions) -> tuple[str, ...]:
+        """The solvers this objective suits (`lmcsn compare`, `lmcsn solvers`)."""
+        return tuple(SUITS[options.objective])
+
+    def rounded_info(self, data: LinkData, x: np.ndarray, F: int, info: SolveInfo) -> tuple[np.ndarray, SolveInfo]:
+        """The relaxation ``x`` rounded to an F-slot frame of data's links ([F, link] bool) and ``info`` with
+        the rounded frame's objective (the bound stays the relaxed optimum)."""
+        a_t = round_pattern(x, data.cell, data.sat, data.cliques, F, data.beams_per_sat, data.n_cells,
+                            data.rate_bits)
+        return a_t, dataclasses.replace(info, objective=objective_value(self.options.objective, data,
+                                                                        a_t.mean(axis=0)))
 
     def solve_relaxed(self, data: LinkData):
         """(x or None, SolveInfo) for the relaxation of an instance."""
@@ -191,10 +204,10 @@ def frame_slots(snap, cfg, links=None) -> int:
     return frame_length(snap, links, cfg)
 
 
-def _with_fallback(scheme_self, snap, state, info: SolveInfo):
-    from lmcsn_opt import scheme as schememod
-
-    base = schememod.make(scheme_self.options.fallback, scheme_self.cfg)
+def with_fallback(scheme_self, snap, state, info: SolveInfo):
+    """The fallback scheme's pattern for ``snap`` under ``scheme_self``'s name, ``info``'s status extended with
+    the fallback's name (a formulation whose solve failed)."""
+    base = make(scheme_self.options.fallback, scheme_self.cfg)
     dec, _ = base.decide(snap, None)
     info = dataclasses.replace(info, status=f"{info.status}; fallback {scheme_self.options.fallback}")
     return Decision(scheme=scheme_self.name, alpha=dec.alpha, info=info), state
@@ -206,21 +219,18 @@ def _decide_relaxed(self, snap, state):
     data = link_data(snap, self.cfg)
     x, info = self.solve_relaxed(data)
     if x is None:
-        return _with_fallback(self, snap, state, info)
+        return with_fallback(self, snap, state, info)
     F = frame_slots(snap, self.cfg, data.link)
-    a_t = round_pattern(x, data.cell, data.sat, data.cliques, F, data.beams_per_sat, data.n_cells,
-                        data.rate_bits)
+    a_t, info = self.rounded_info(data, x, F, info)  # the feasible pattern's value; bound = relaxed optimum
     alpha = np.zeros((F, snap.n_links), dtype=bool)
     alpha[:, data.link] = a_t
-    rounded = objective_value(self.options.objective, data, a_t.mean(axis=0))
-    info = dataclasses.replace(info, objective=rounded)  # the feasible pattern's value; bound = relaxed optimum
     alpha = add_background(snap, alpha, offset=snap.index)
     relaxed = np.zeros(snap.n_links)
     relaxed[data.link] = x
     return Decision(scheme=self.name, alpha=alpha, relaxed=relaxed, info=info), state
 
 
-@register("illumination_lp", IlluminationOptions)
+@register("illumination_lp", IlluminationOptions, uses_cvxpy=True, base=True)
 class IlluminationLP(_Relaxed):
     """Time-share relaxation of beam illumination (beam budget, one beam per cell, visibility, clique
     interference avoidance) with objective max_served, max_min or proportional_fair, solved by cvxpy,
@@ -231,22 +241,22 @@ class IlluminationLP(_Relaxed):
 
 @dataclass(frozen=True)
 class MaxMinOptions(IlluminationOptions):
-    objective: str = _opt("max_min", "Objective of the relaxation.", choices=OBJECTIVES)
+    objective: str = option("max_min", "Objective of the relaxation.", choices=OBJECTIVES)
 
 
 @dataclass(frozen=True)
 class PFOptions(IlluminationOptions):
-    objective: str = _opt("proportional_fair", "Objective of the relaxation.", choices=OBJECTIVES)
+    objective: str = option("proportional_fair", "Objective of the relaxation.", choices=OBJECTIVES)
 
 
-@register("illumination_lp_maxmin", MaxMinOptions)
+@register("illumination_lp_maxmin", MaxMinOptions, uses_cvxpy=True, base=True)
 class IlluminationLPMaxMin(_Relaxed):
     """illumination_lp with the max-min demand-satisfaction objective."""
 
     decide = _decide_relaxed
 
 
-@register("illumination_lp_pf", PFOptions)
+@register("illumination_lp_pf", PFOptions, uses_cvxpy=True, base=True)
 class IlluminationLPPF(_Relaxed):
     """illumination_lp with the proportional-fairness (sum log served) objective, an exponential-cone
     program (Clarabel or SCS)."""

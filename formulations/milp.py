@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lmcsn_opt.config import _opt
-from lmcsn_opt.scheme import Decision, SolveInfo, register
+from lmcsn_opt.options import option
+from lmcsn_opt.scheme import Decision, SolveInfo, fallback_schemes, make, register
 
 from .common import LinkData, installed_solvers, link_data, solve
-from .illumination import _clique_matrix, _incidence, frame_slots, objective_value, MBIT
+from .illumination import SUITS, IlluminationLP, IlluminationOptions, clique_matrix, incidence, frame_slots, objective_value, MBIT
 
 
 def build_milp(data: LinkData, F: int, objective: str = "max_served"):
@@ -27,11 +27,11 @@ def build_milp(data: LinkData, F: int, objective: str = "max_served"):
 
     n, nc = data.n, data.n_cells
     a = cp.Variable((F, n), boolean=True, name="alpha")
-    A_cell = _incidence(data.cell, nc)
+    A_cell = incidence(data.cell, nc)
     n_sat = int(data.sat.max(initial=-1)) + 1
-    S = _incidence(data.sat, n_sat)
+    S = incidence(data.sat, n_sat)
     cons = [S @ a.T <= data.beams_per_sat, A_cell @ a.T <= 1]
-    Q = _clique_matrix(data)
+    Q = clique_matrix(data)
     if Q.shape[0]:
         cons.append(Q @ a.T <= 1)
     x = cp.sum(a, axis=0) / F
@@ -92,12 +92,12 @@ def sub_instance(data: LinkData, n_cells: int, centre: int | None = None) -> Lin
 
 @dataclass(frozen=True)
 class MilpOptions:
-    objective: str = _opt("max_served", "Objective (as illumination_lp).", choices=("max_served", "max_min"))
-    solver: str = _opt("highs", "MILP solver through cvxpy.", choices=("highs",))
-    time_limit_s: float = _opt(60.0, "Solver time limit.", "s", lo=0.0, lo_open=True)
-    max_binaries: int = _opt(20000, "Largest instance (slots x links) attempted; larger ones fall back.", lo=1)
-    fallback: str = _opt("round_robin", "Baseline when the MILP is too large, fails or times out.",
-                         choices=("round_robin", "greedy"))
+    objective: str = option("max_served", "Objective (as illumination_lp).", choices=("max_served", "max_min"))
+    solver: str = option("highs", "MILP solver through cvxpy.", choices=("highs",))
+    time_limit_s: float = option(60.0, "Solver time limit.", "s", lo=0.0, lo_open=True)
+    max_binaries: int = option(20000, "Largest instance (slots x links) attempted; larger ones fall back.", lo=1)
+    fallback: str = option("round_robin", "Baseline when the MILP is too large, fails or times out.",
+                         choices=fallback_schemes)
 
 
 def solve_milp(data: LinkData, F: int, objective: str, solver: str, time_limit_s: float):
@@ -119,7 +119,7 @@ def solve_milp(data: LinkData, F: int, objective: str, solver: str, time_limit_s
                             solve_s=out.solve_s, iterations=out.iterations)
 
 
-@register("illumination_milp", MilpOptions)
+@register("illumination_milp", MilpOptions, uses_cvxpy=True)
 class IlluminationMILP:
     """Exact binary beam illumination of the snapshot's target links over the frame (HiGHS); only for
     small instances (max_binaries), otherwise the named fallback."""
@@ -127,8 +127,31 @@ class IlluminationMILP:
     def __init__(self, cfg, options: MilpOptions):
         self.cfg, self.options = cfg, options
 
+    @staticmethod
+    def compare_rows(cfg, snap, solvers, cache: dict, sub_cells: int = 150) -> list[tuple[str, str, SolveInfo]]:
+        """`lmcsn compare` rows of one snapshot: on a compact sub-instance of ``sub_cells`` cells, the MILP on
+        each solver (objective = its optimum, bound = the relaxation of the same sub-instance, so the gap is
+        the true integrality gap there), and as formulation ``illumination_lp@sub`` the relaxation rounded to
+        a frame on the same sub-instance (Clarabel). ``cache`` persists across the snapshots."""
+        data = link_data(snap, cfg)
+        F = frame_slots(snap, cfg, data.link)
+        sub = sub_instance(data, sub_cells)
+        relax = cache.setdefault("relaxation", IlluminationLP(cfg, IlluminationOptions(solver="clarabel")))
+        x, linfo = relax.solve_relaxed(sub)
+        rows = []
+        if x is not None:
+            rows.append(("illumination_lp@sub", "clarabel", relax.rounded_info(sub, x, F, linfo)[1]))
+        for s in solvers:
+            if s not in SUITS["milp"]:
+                rows.append(("illumination_milp", s, SolveInfo(solver=s, status="not_applicable")))
+                continue
+            _, info = solve_milp(sub, F, "max_served", s, 120.0)
+            if x is not None:
+                info = dataclasses.replace(info, bound=linfo.bound)
+            rows.append(("illumination_milp", s, info))
+        return rows
+
     def decide(self, snap, state):
-        from lmcsn_opt import scheme as schememod
         from lmcsn_opt.baselines.hopping import add_background
 
         o = self.options
@@ -139,7 +162,7 @@ class IlluminationMILP:
         else:
             alpha_t, info = solve_milp(data, F, o.objective, o.solver, o.time_limit_s)
         if alpha_t is None:
-            dec, _ = schememod.make(o.fallback, self.cfg).decide(snap, None)
+            dec, _ = make(o.fallback, self.cfg).decide(snap, None)
             return Decision(scheme=self.name, alpha=dec.alpha,
                             info=dataclasses.replace(info, status=f"{info.status}; fallback {o.fallback}")), state
         alpha = np.zeros((F, snap.n_links), dtype=bool)

@@ -49,7 +49,7 @@ def power_maxmin(s_bb: np.ndarray, s_cross: sp.spmatrix, i_fixed: np.ndarray, sa
     of each beam (budget = its number of beams at nominal power)."""
     import cvxpy as cp
 
-    from .common import _CVXPY_NAME, installed_solvers, solver_output, solvers_verbose
+    from .common import CVXPY_NAME, installed_solvers, solver_output, solvers_verbose
 
     n = s_bb.size
     if solver not in installed_solvers():
@@ -76,7 +76,7 @@ def power_maxmin(s_bb: np.ndarray, s_cross: sp.spmatrix, i_fixed: np.ndarray, sa
     t0 = time.perf_counter()
     try:
         with solver_output(solvers_verbose()):  # solver banners reach stdout only with --verbose
-            prob.solve(gp=True, solver=getattr(cp, _CVXPY_NAME[solver]))
+            prob.solve(gp=True, solver=getattr(cp, CVXPY_NAME[solver]))
     except cp.error.SolverError as exc:
         return None, np.nan, SolveInfo(solver=solver, status=f"solver_error: {str(exc)[:60]}",
                                        solve_s=time.perf_counter() - t0)

@@ -71,8 +71,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from lmcsn_opt.config import _opt
-from lmcsn_opt.scheme import Decision, SolveInfo, register
+from lmcsn_opt.options import option
+from lmcsn_opt.scheme import Decision, SolveInfo, fallback_schemes, make, register
 
 from .common import installed_solvers, solve
 from . import frame_kernels
@@ -835,7 +835,6 @@ def sinr_instance(snap, cfg, candidates: int = 1, link_snr: str = "centre", K: i
     association's link among them, candidate_links), so the program chooses the association too. Real received
     SNRs between the links and the cells (Snapshot.rx_rows), round robin's background beams as the constant
     interference, UEs per cell as PF weights, the runner's demand."""
-    from lmcsn_opt import scheme as schememod
     from lmcsn_opt.baselines.hopping import aim_colours, serving_links
     from lmcsn_opt.evaluate import lit_rx_rows
     from lmcsn_opt.traffic import ue_counts
@@ -849,7 +848,7 @@ def sinr_instance(snap, cfg, candidates: int = 1, link_snr: str = "centre", K: i
         links, ci, primary = candidate_links(snap, serve, cells, candidates)
     G = lit_rx_rows(snap, links)[:, cells[ci]]  # [link, link] float32: link m at the centre of link l's cell
     G[ci[:, None] == ci[None, :]] = 0.0  # a cell's own links are never lit together (and no self-coupling)
-    rr, _ = schememod.make("round_robin", cfg).decide(snap, None)
+    rr, _ = make("round_robin", cfg).decide(snap, None)
     margin = rr.alpha[:, snap.n_target_links:]
     bg = np.zeros(cells.size)
     ever = np.flatnonzero(margin.any(axis=0)) + snap.n_target_links
@@ -919,65 +918,68 @@ def warm_start(inst: SinrInstance, cell: np.ndarray, sat_id: np.ndarray, prev: S
     return feasible(inst, x), int(found.sum())
 
 
+B_DENSE_SCA = 28  # bytes per [link, cell] coupling entry: rows f32 + f64 + the coupling copy (memory_terms)
+
+
 @dataclass(frozen=True)
 class ScaOptions:
-    solver: str = _opt("first_order", "Solver of each MM round's convex surrogate: first_order = the compiled"
+    solver: str = option("first_order", "Solver of each MM round's convex surrogate: first_order = the compiled"
                        " partial-linearisation method (formulations/surrogate_solver.py; measured on a full-buffer"
                        " snapshot: 0.5 s against Clarabel's 98 s per round, the same optimum to 1e-8); clarabel or scs ="
                        " the exponential-cone program through cvxpy, the reference (docs/MODEL.md).",
                        choices=SURROGATE_SOLVERS)
-    max_iterations: int = _opt(20, "Iterations, at most, of the first_order solver per round (then its point is kept"
+    max_iterations: int = option(20, "Iterations, at most, of the first_order solver per round (then its point is kept"
                                " only if it raises the objective, status iteration_limit: an inexact MM step; measured on a"
                                " full-buffer snapshot, 15 iterations end 7 rounds 4e-5 below 400, in a third of the time;"
                                " docs/MODEL.md).", lo=1, hi=100000)
-    slot_types: int = _opt(3, "Slot types K of the frame (3: round robin's colour phases).", lo=1, hi=12)
-    max_rounds: int = _opt(8, "Most surrogate solves (MM rounds).", lo=1, hi=100)
-    tolerance: float = _opt(1e-3, "Stop when a round raises the weighted geometric-mean service (fairness_alpha < 1:"
+    slot_types: int = option(3, "Slot types K of the frame (3: round robin's colour phases).", lo=1, hi=12)
+    max_rounds: int = option(8, "Most surrogate solves (MM rounds).", lo=1, hi=100)
+    tolerance: float = option(1e-3, "Stop when a round raises the weighted geometric-mean service (fairness_alpha < 1:"
                             " the equally-distributed equivalent service) by less than this (relative).", lo=0.0, hi=1.0)
-    coupling_floor: float = _opt(0.02, "Interferers weaker than this (x noise) at a cell enter as a constant at the"
+    coupling_floor: float = option(0.02, "Interferers weaker than this (x noise) at a cell enter as a constant at the"
                                  " current point instead of as program rows.", lo=0.0)
-    time_limit_s: float = _opt(300.0, "Solver wall-clock limit per round (measured first rounds: 70-205 s on 2 loaded"
+    time_limit_s: float = option(300.0, "Solver wall-clock limit per round (measured first rounds: 70-205 s on 2 loaded"
                                " cores, docs/MODEL.md).", "s", lo=0.0, lo_open=True)
-    fallback: str = _opt("round_robin", "Baseline used when the first round fails or the solver is not installed.",
-                         choices=("round_robin", "greedy"))
-    retry_solver: str = _opt("scs", "Solver that retries a round the main solver cannot solve (the same surrogate; its"
+    fallback: str = option("round_robin", "Baseline used when the first round fails or the solver is not installed.",
+                         choices=fallback_schemes)
+    retry_solver: str = option("scs", "Solver that retries a round the main solver cannot solve (the same surrogate; its"
                              " point must raise Phi like any round's) before the loop ends (first round: before the"
                              " fallback); none: no retry.",
                              choices=SURROGATE_SOLVERS + ("none",))
-    candidates: int = _opt(1, "Candidate links per cell the program may light: 1 = the association's serving link (the"
+    candidates: int = option(1, "Candidate links per cell the program may light: 1 = the association's serving link (the"
                            " heuristics' links); k > 1: up to k of the cell's candidate links on target satellites, the"
                            " association's among them, so the program chooses the association too (docs/MODEL.md).",
                            lo=1, hi=10)
-    fairness_alpha: float = _opt(1.0, "alpha of the alpha-fair objective over UEs (Mo and Walrand 2000): 1 = proportional"
+    fairness_alpha: float = option(1.0, "alpha of the alpha-fair objective over UEs (Mo and Walrand 2000): 1 = proportional"
                                  " fairness (the log objective), 0 = the sum of the served traffic, between the two a"
                                  " trade of fairness for throughput (fair_value, docs/MODEL.md).", lo=0.0, hi=1.0)
-    link_snr: str = _opt("centre", "The program's link SNR: centre = at the cell centre (as the gains are stored);"
+    link_snr: str = option("centre", "The program's link SNR: centre = at the cell centre (as the gains are stored);"
                          " points = the effective SNR of the evaluator's mean SE over the cell's sample points"
                          " (point_snr, docs/MODEL.md).", choices=("centre", "points"))
-    polish_passes: int = _opt(0, "Passes, at most, of local search on the rounded frame with the exact per-slot"
+    polish_passes: int = option(0, "Passes, at most, of local search on the rounded frame with the exact per-slot"
                               " objective (polish_frame: light, darken or move one link-slot at a time; it stops at the"
                               " first pass without a change; docs/MODEL.md); 0: none.", lo=0, hi=500)
-    polish_floor: float = _opt(0.03, "Coupling (x noise) from which the polish screens a victim exactly; the weaker"
+    polish_floor: float = option(0.03, "Coupling (x noise) from which the polish screens a victim exactly; the weaker"
                                " ones to first order (polish_frame's exact_floor; measured on a full-buffer snapshot: 0.03"
                                " ends 5 passes where 0.01 does, to 1e-5, in 80 % of the time).", lo=0.0)
-    polish_method: str = _opt("compiled", "How polish_frame runs: compiled = numba (formulations/frame_kernels.py, a move's"
+    polish_method: str = option("compiled", "How polish_frame runs: compiled = numba (formulations/frame_kernels.py, a move's"
                               " screen separable in its two slots; measured on a full-buffer snapshot: 1 pass 2 s"
                               " against 7 s, the same frames on the toys of tests/test_sca.py); reference = the numpy"
                               " search.", choices=("compiled", "reference"))
-    start_spread: float = _opt(0.0, "With candidates > 1: share of each cell's start shares moved onto its other candidate"
+    start_spread: float = option(0.0, "With candidates > 1: share of each cell's start shares moved onto its other candidate"
                                " links, so that MM can move the cell (best_start, docs/MODEL.md); 0: none.", lo=0.0, hi=0.9)
-    warm_start: bool = _opt(False, "Start each snapshot from the previous one's shares, mapped by (cell, satellite)"
+    warm_start: bool = option(False, "Start each snapshot from the previous one's shares, mapped by (cell, satellite)"
                             " (warm_start: a cell whose carried shares are under half its cold start's starts cold;"
                             " the result never ends below the cold start); false: every snapshot from the cold start."
                             " Measured on full_buffer snapshots 1-3 of illumination_sca_pf_assoc: warm, 3-11 rounds"
                             " ending 2-4 % below the cold spread start's 8-9 (docs/MODEL.md), so off by default.")
-    tie_break: float = _opt(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
+    tie_break: float = option(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
                             " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
                             " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
                             " 0: the plain PF objective. No effect under full buffer.", lo=0.0, hi=1.0)
 
 
-@register("illumination_sca_pf", ScaOptions)
+@register("illumination_sca_pf", ScaOptions, uses_cvxpy=True, compare=False)
 class IlluminationScaPF:
     """Interference-aware proportional-fair beam illumination: shares per slot type with the SINR from the
     real gains, solved by successive convex approximation (MM) from round robin's pattern, then rounded
@@ -986,14 +988,22 @@ class IlluminationScaPF:
     def __init__(self, cfg, options: ScaOptions):
         self.cfg, self.options = cfg, options
 
+    @staticmethod
+    def memory_terms(cfg, options: ScaOptions, counts) -> list[tuple[str, float, str]]:
+        """The dense coupling between the program's links, [link, cell] rows (f32 + f64 + the coupling copy:
+        28 bytes an entry) and the background's [margin link, cell] interference; memcheck.py."""
+        c = min(options.candidates, cfg.cells.candidate_satellites_per_cell)
+        return [("cells", B_DENSE_SCA * (c * counts.n_cells) ** 2 + 12 * counts.n_margin_links * counts.n_cells,
+                 "coupling rows [link, cell]")]
+
     def decide(self, snap, state):
         from lmcsn_opt.baselines.hopping import add_background
 
-        from .illumination import _with_fallback, frame_slots
+        from .illumination import with_fallback, frame_slots
 
         o = self.options
         if not surrogate_solver_installed(o.solver):
-            return _with_fallback(self, snap, state, SolveInfo(solver=o.solver, status="not_installed"))
+            return with_fallback(self, snap, state, SolveInfo(solver=o.solver, status="not_installed"))
         t0 = time.perf_counter()
         inst, links = sinr_instance(snap, self.cfg, o.candidates, o.link_snr, o.slot_types)
         cell, sat_id = link_labels(snap, links)
@@ -1013,7 +1023,7 @@ class IlluminationScaPF:
         info = SolveInfo(solver=o.solver, status=res.status, compile_s=res.compile_s, solve_s=res.solve_s,
                          iterations=res.iterations, rounds=res.rounds, stop=res.stop, build_s=build_s)
         if res.x is None:
-            return _with_fallback(self, snap, state, info)
+            return with_fallback(self, snap, state, info)
         K = o.slot_types
         # the frame of the association's links (as round robin's), whatever the candidates
         S = -(-frame_slots(snap, self.cfg, links if inst.primary is None else links[inst.primary]) // K)
@@ -1041,24 +1051,24 @@ class IlluminationScaPF:
 
 @dataclass(frozen=True)
 class ScaAssocOptions(ScaOptions):
-    candidates: int = _opt(2, "Candidate links per cell the program may light: the association's serving link and the"
+    candidates: int = option(2, "Candidate links per cell the program may light: the association's serving link and the"
                            " next best by SNR on target satellites (k = 2), or more; docs/MODEL.md.", lo=1, hi=10)
-    link_snr: str = _opt("points", "The program's link SNR: points = the effective SNR of the evaluator's mean SE over the"
+    link_snr: str = option("points", "The program's link SNR: points = the effective SNR of the evaluator's mean SE over the"
                          " cell's sample points (point_snr; measured: x1.02 the area traffic capacity and x1.07 the"
                          " 5th-percentile user rate of centre on a full-buffer snapshot, docs/MODEL.md); centre = at"
                          " the cell centre.", choices=("centre", "points"))
-    polish_passes: int = _opt(100, "Passes, at most, of local search on the rounded frame with the exact per-slot"
+    polish_passes: int = option(100, "Passes, at most, of local search on the rounded frame with the exact per-slot"
                               " objective (polish_frame; it stops at the first pass without a change: measured on a"
                               " full-buffer snapshot at fairness_alpha = 0.5, x1.023 the area traffic capacity after 34"
                               " passes and 146 s, x1.018 after 10; docs/MODEL.md); 0: none.", lo=0, hi=500)
-    start_spread: float = _opt(0.2, "Share of each cell's start shares moved onto its other candidate links, so that MM can"
+    start_spread: float = option(0.2, "Share of each cell's start shares moved onto its other candidate links, so that MM can"
                                " move the cell to another satellite (best_start; measured on a full-buffer snapshot: 0.2"
                                " x1.010 the area traffic capacity of no spread, both run until the tolerance stops them;"
                                " 0.4 x1.008; docs/MODEL.md); 0: none.",
                                lo=0.0, hi=0.9)
 
 
-@register("illumination_sca_pf_assoc", ScaAssocOptions)
+@register("illumination_sca_pf_assoc", ScaAssocOptions, uses_cvxpy=True, compare=False)
 class IlluminationScaPFAssoc(IlluminationScaPF):
     """illumination_sca_pf that chooses the association too: each cell may be lit through its association's
     link or another candidate link on a target satellite (ScaOptions.candidates), one link per cell and

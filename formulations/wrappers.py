@@ -14,35 +14,40 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lmcsn_opt.config import _opt
-from lmcsn_opt.scheme import Decision, SolveInfo, register
+from lmcsn_opt.options import option
+from lmcsn_opt.scheme import Decision, SolveInfo, base_schemes, make, register
 
-BASES = ("round_robin", "greedy", "illumination_lp", "illumination_lp_maxmin", "illumination_lp_pf")
+
+B_CSR = 24  # bytes per gain entry of power_maxmin's CSR matrices (memory_terms)
 
 
 @dataclass(frozen=True)
 class PowerOptions:
-    base: str = _opt("illumination_lp", "Scheme whose illumination pattern gets the powers.", choices=BASES)
-    method: str = _opt("fixed_point", "fixed_point = the normalised fixed-point iteration of max-min SINR balancing"
+    base: str = option("illumination_lp", "Scheme whose illumination pattern gets the powers.", choices=base_schemes)
+    method: str = option("fixed_point", "fixed_point = the normalised fixed-point iteration of max-min SINR balancing"
                        " (formulations/power.py: the same optimum as the bisection to 1e-8 on toys, in about 30 sparse"
                        " products a slot; bisection if it does not converge); gp = the geometric program (cvxpy DGP);"
                        " bisection = LP feasibility; gp_then_bisection = the GP, bisection when it is not optimal.",
                        choices=("fixed_point", "gp", "bisection", "gp_then_bisection"))
-    max_power_share: float = _opt(2.0, "Per-beam amplifier limit, in nominal beam powers.", lo=1.0, hi=100.0)
-    coupling_floor: float = _opt(1e-2, "Couplings (SNR at nominal power) below this are folded into the fixed"
+    max_power_share: float = option(2.0, "Per-beam amplifier limit, in nominal beam powers.", lo=1.0, hi=100.0)
+    coupling_floor: float = option(1e-2, "Couplings (SNR at nominal power) below this are folded into the fixed"
                                  " interference at nominal power, to keep the program sparse.", lo=0.0, hi=1.0)
 
 
-@register("power_maxmin", PowerOptions)
+@register("power_maxmin", PowerOptions, uses_cvxpy=True)
 class PowerMaxMin:
     """The base scheme's pattern with max-min SINR per-beam powers in every slot (geometric program, with
     bisection as the exact fallback), under each satellite's total power budget."""
 
     def __init__(self, cfg, options: PowerOptions):
-        from lmcsn_opt import scheme as schememod
-
         self.cfg, self.options = cfg, options
-        self.base = schememod.make(options.base, cfg)
+        self.base = make(options.base, cfg)
+
+    @staticmethod
+    def memory_terms(cfg, options: PowerOptions, counts) -> list[tuple[str, float, str]]:
+        """The full gain and received-SNR CSR matrices (data f32 x 2, indices i32 and their parts: 24 bytes an
+        entry) and a slot's dense couplings [cell, cell] f64; memcheck.py."""
+        return [("cells", B_CSR * counts.gain_entries + 8.0 * counts.n_cells**2, "gain CSR, slot couplings")]
 
     def decide(self, snap, state):
         from .power import allocate, slot_instance
@@ -73,20 +78,18 @@ class PowerMaxMin:
 
 @dataclass(frozen=True)
 class BandwidthOptions:
-    base: str = _opt("illumination_lp", "Scheme whose illumination pattern is used.", choices=BASES)
-    solver: str = _opt("clarabel", "Exponential-cone solver for the share program.", choices=("clarabel", "scs"))
+    base: str = option("illumination_lp", "Scheme whose illumination pattern is used.", choices=base_schemes)
+    solver: str = option("clarabel", "Exponential-cone solver for the share program.", choices=("clarabel", "scs"))
 
 
-@register("bandwidth_pf", BandwidthOptions)
+@register("bandwidth_pf", BandwidthOptions, uses_cvxpy=True, compare=False)
 class BandwidthPF:
     """The base scheme's pattern; inside each lit beam the band is split among the UEs with data by the
     convex proportional-fair share program (equal shares for equal weights) instead of the PF scheduler."""
 
     def __init__(self, cfg, options: BandwidthOptions):
-        from lmcsn_opt import scheme as schememod
-
         self.cfg, self.options = cfg, options
-        self.base = schememod.make(options.base, cfg)
+        self.base = make(options.base, cfg)
 
     def decide(self, snap, state):
         dec, state = self.base.decide(snap, state)

@@ -18,18 +18,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-from .config import ConfigError, load_study
+from .config import ConfigError, load_study  # noqa: E402
 from ._memory import return_freed_memory  # noqa: E402
-
-
-class Interrupted(BaseException):
-    """SIGINT or SIGTERM during a run: every child process has been stopped; exit 128 + signal number."""
-
-    def __init__(self, signum: int):
-        import signal
-
-        self.signum, self.name, self.hint = signum, signal.Signals(signum).name, ""
-        super().__init__(self.name)
+from .study_run import Interrupted, check_snapshots, default_snapshots, run_study  # noqa: E402
 
 
 class _stop_on_signals:
@@ -64,50 +55,11 @@ def _percentiles(x) -> dict[str, float]:
     return {"p5": float(p5), "p50": float(p50), "p95": float(p95)}
 
 
-def _note_short_study(study, names, n: dict, quiet: bool) -> None:
-    """A study shorter than one period of the constellation's pattern over the area samples only part of its
-    geometry: geometry-driven KPIs (unmet capacity, service availability) then depend on its length, unless
-    time.drops spreads its snapshots over the period. One note on stderr (docs/MODEL.md, "Stationarity")."""
-    from . import orbits, traffic
-
-    short = []
-    for name in names:
-        cfg = study.scenario(name)
-        period = orbits.pattern_period_s(cfg)
-        if n[name] * cfg.time.snapshot_s < period and cfg.time.drops == 1:
-            # drops suggested: no more warm-up snapshots than measured ones (docs/MODEL.md, "Drops")
-            drops = min(n[name], max(2, n[name] // max(traffic.warmup_snapshots(cfg), 1)))
-            short.append((name, n[name], n[name] * cfg.time.snapshot_s, period, int(np.ceil(period / cfg.time.snapshot_s)),
-                          drops))
-    if short and not quiet:
-        name, k, dur, period, need, drops = short[0]
-        more = f" (and {len(short) - 1} more scenarios)" if len(short) > 1 else ""
-        print(f"lmcsn: note: scenario {name}{more}: {k} snapshots ({dur:g} s) cover less than one period of the"
-              f" constellation's pattern over the area ({period:.0f} s = orbital period / satellites per plane);"
-              f" geometry-driven KPIs such as unmet capacity sample part of it (--snapshots {need} or more covers"
-              f" one{f'; time.drops = {drops} spreads the {k} snapshots over it' if k >= 2 else ''})", file=sys.stderr)
-
-
-def _default_n(cfg, most: int) -> int:
-    """A command's default snapshot count: at most ``most``, at least one per drop (time.drops)."""
-    return max(cfg.time.drops, min(most, cfg.time.n_snapshots))
-
-
-def _n_snapshots(arg, cfg) -> int:
-    n = cfg.time.n_snapshots if arg is None else arg
-    if not 1 <= n <= cfg.time.n_snapshots:
-        raise ConfigError("--snapshots", n, f"an integer from 1 to time.n_snapshots ({cfg.time.n_snapshots})")
-    if n < cfg.time.drops:
-        raise ConfigError("--snapshots", n, f"an integer from time.drops ({cfg.time.drops}) to time.n_snapshots"
-                          f" ({cfg.time.n_snapshots})")
-    return n
-
-
 def cmd_geometry(args) -> int:
     from . import orbits, snapshot
 
     cfg = load_study(args.study).scenario(args.scenario)
-    n = _n_snapshots(args.snapshots, cfg)
+    n = check_snapshots(args.snapshots, cfg)
     scene = snapshot.build_scene(cfg)
     eph = orbits.ephemeris_from_config(cfg, n)
     rows = []
@@ -153,170 +105,12 @@ def cmd_link_budget(args) -> int:
     return 0
 
 
-def _prepare_run_dir(out, study, names, schemes, n, args) -> dict | None:
-    """Check the run directory before anything is written (ConfigError otherwise) and create it: a new or
-    empty directory, a run of the same study (resumed with --resume, replaced without), or anything with
-    --overwrite. Returns the manifest of the run found there, if any."""
-    import shutil
-
-    from .runner import all_schemes
-
-    if args.overwrite and args.resume:
-        raise ConfigError("--overwrite", True, "not together with --resume (resume keeps a run; overwrite replaces it)")
-    if out.exists() and not out.is_dir():
-        raise ConfigError("--out", str(out), "a directory (this path is an existing file)")
-    old = None
-    mpath = out / "manifest.json"
-    if mpath.exists():
-        try:
-            old = json.loads(mpath.read_text())
-        except (OSError, ValueError):
-            old = {}
-    if args.resume:
-        if old is None:
-            raise ConfigError("--resume", str(out), "a run directory with a manifest.json (start the run without --resume)")
-        if not old:
-            raise ConfigError("--resume", str(out), "a run directory with a readable manifest.json")
-        if old.get("study_sha256") != study.sha256:
-            raise ConfigError("--resume", str(out), "a run of the same study: the study file changed since the run began")
-        same = (old.get("schemes") == all_schemes(schemes) and old.get("schemes_by_scenario") == (
-            schemes if isinstance(schemes, dict) else None))
-        if not same or old.get("scenarios") != names or old.get("snapshots_requested") != n:
-            raise ConfigError("--resume", str(out), f"the same scenarios, schemes and snapshots as the run "
-                              f"({old.get('scenarios')}, {old.get('schemes_by_scenario') or old.get('schemes')},"
-                              f" {old.get('snapshots_requested')})")
-    elif not args.overwrite and out.is_dir():
-        if old is None and any(out.iterdir()):
-            raise ConfigError("--out", str(out), "a new or empty directory, or a run directory of this study (it holds"
-                              " other files and no manifest.json; --overwrite replaces its contents)")
-        if old is not None and old.get("study_sha256") != study.sha256:
-            what = f"study {old.get('study_file')!r}" if old.get("study_file") else "another study"
-            raise ConfigError("--out", str(out), f"a new directory or a run of this study (it holds a run of {what};"
-                              " --overwrite replaces it)")
-    if args.overwrite and out.is_dir() and (old is None or old.get("study_sha256") != study.sha256):
-        for child in out.iterdir():  # another study's run (or other files), replaced as asked
-            shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".lmcsn-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise ConfigError("--out", str(out), f"a writable directory ({exc.strerror})") from None
-    return old if old else None
-
-
 def cmd_run(args) -> int:
-    import datetime as dt
-    import json
-    import os
-    import shutil
-    from pathlib import Path
-
-    from . import __version__, memcheck, report, runner, snapshot, store
-    from .runner import all_schemes
-    from .scheme import scheme_names
-
-    study = load_study(args.study)
-    names = list(study.scenarios) if args.scenario is None else study.select(args.scenario)
-    first = study.scenario(names[0])
-    if args.schemes is None:  # each scenario's own schemes.user_plane (a scenario may set its own)
-        schemes = runner.study_schemes(study, names)
-    else:
-        schemes = [x.strip() for x in args.schemes.split(",") if x.strip()]
-        known = scheme_names()
-        for x in schemes:
-            if x not in known:
-                raise ConfigError("--schemes", x, "a comma-separated list of " + ", ".join(known))
-        if not schemes or len(set(schemes)) != len(schemes):
-            raise ConfigError("--schemes", args.schemes, "a non-empty comma-separated list without repeats")
-    n = {name: _n_snapshots(args.snapshots if args.snapshots is not None else _default_n(study.scenario(name), 30),
-                            study.scenario(name)) for name in names}
-    workers = (os.cpu_count() or 1) if args.workers is None else args.workers
-    if workers < 1:
-        raise ConfigError("--workers", workers, "an integer >= 1")
-    if args.backend == "dask":
-        try:
-            import distributed  # noqa: F401
-        except ImportError:
-            raise ConfigError("--backend", "dask", "an installed Dask: pip install 'lmcsn-opt[dask]'") from None
-    elif args.scheduler is not None:
-        raise ConfigError("--scheduler", args.scheduler, "only with --backend dask")
-    if args.checkpoint_every < 1:
-        raise ConfigError("--checkpoint-every", args.checkpoint_every, "an integer >= 1")
-    if not 0 < args.connect_timeout < float("inf"):
-        raise ConfigError("--connect-timeout", args.connect_timeout, "a finite number of seconds > 0")
-    if args.max_memory_gb is not None and not args.max_memory_gb > 0:
-        raise ConfigError("--max-memory-gb", args.max_memory_gb, "a number of GB > 0")
-    for name in names:  # before any process starts or anything is written: cells exist, hotspots fit
-        snapshot.target_cells(study.scenario(name))
-    _note_short_study(study, names, n, args.quiet)
-    if not (args.backend == "dask" and args.scheduler):  # an external cluster's workers use their own memory
-        memcheck.check(study, names, schemes, workers, max_memory_gb=args.max_memory_gb, n_snapshots=n,
-                       backend=args.backend)
-    if args.backend == "dask" and args.scheduler:  # an unreachable scheduler: one line, before the run directory
-        runner._dask_connect(args.scheduler, args.connect_timeout).close()
-    out = Path(args.out if args.out else Path("runs") / first.study.name)
-    old = _prepare_run_dir(out, study, names, schemes, n, args)
-    out = out.resolve()  # workers (a Dask cluster too) may run elsewhere than the CLI's directory
-    study_copy = out / "study.toml"
-    if not args.resume:
-        if old is not None:
-            print(f"lmcsn: note: {out} holds {'a complete' if old.get('complete') else 'an incomplete'} run of this"
-                  f" study ({', '.join(old.get('scenarios', []))}); starting afresh (--resume keeps its valid"
-                  " records)", file=sys.stderr)
-        store.write_manifest(out, {"study_sha256": study.sha256, "complete": False})  # before deleting anything
-        for sub in ("records", "state", "figures", "export"):
-            if (out / sub).is_dir():
-                shutil.rmtree(out / sub)  # a fresh run: nothing of an earlier run may be read as data
-        (out / "run.log").unlink(missing_ok=True)
-    else:
-        for tmp in out.rglob(".*.tmp"):  # a write cut short by a signal or a kill: never a record
-            tmp.unlink(missing_ok=True)
-    for old_f in ("kpis.csv", "kpis.md", "kpis.tex", "kpis_wide.tex", "decisions.csv", "summary.html"):
-        (out / old_f).unlink(missing_ok=True)
-    store.atomic_write_bytes(study_copy, Path(args.study).read_bytes())
-    manifest = {"study_file": str(args.study), "study_sha256": study.sha256, "seed": first.study.seed,
-                "scenarios": names, "schemes": all_schemes(schemes),
-                "schemes_by_scenario": schemes if isinstance(schemes, dict) else None,
-                "control_plane": list(first.schemes.control_plane), "snapshots_requested": n, "snapshots_done": {}, "workers": workers, "backend": args.backend,
-                "package_version": __version__, "versions": store.versions(),
-                "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
-    store.write_manifest(out, manifest)
-    t_sim = __import__("time").perf_counter()
-    from .formulations.common import verbose_solvers
-
-    try:
-        with verbose_solvers(args.verbose):  # the solvers' own output (also in the workers): stdout or nowhere
-            if args.backend == "dask":
-                done = runner.run_dask(str(study_copy), names, schemes, n, str(out), bool(args.resume),
-                                       args.checkpoint_every, args.quiet, args.scheduler, workers,
-                                       connect_timeout_s=args.connect_timeout)
-            else:
-                done = runner.run_local(str(study_copy), names, schemes, n, str(out), bool(args.resume),
-                                        args.checkpoint_every, args.quiet, workers)
-    except Interrupted as exc:
-        manifest.update(interrupted=exc.name, interrupted_utc=dt.datetime.now(dt.timezone.utc).isoformat())
-        store.write_manifest(out, manifest)  # still "complete": false; the records written so far are valid
-        exc.hint = f"the run in {out} is incomplete and resumable: rerun the same command with --resume"
-        raise
-    for d in done:
-        manifest["snapshots_done"][d["scenario"]] = n[d["scenario"]]
-    manifest["timings_s"] = {d["chain"]: d["timings"] for d in done}
-    manifest["simulate_wall_s"] = __import__("time").perf_counter() - t_sim
-    manifest["recomputed"] = [p for d in done for p in d["recomputed"]]
-    store.write_manifest(out, manifest)
-    t_rep = __import__("time").perf_counter()
-    return_freed_memory()
-    files, rows, extras = report.regenerate(out, study, names, schemes, n, results=args.results,
-                                            command=" ".join(["lmcsn"] + __import__("sys").argv[1:]))
-    manifest.update(files=files, complete=True, finished_utc=dt.datetime.now(dt.timezone.utc).isoformat(),
-                    report_wall_s=__import__("time").perf_counter() - t_rep)
-    store.write_manifest(out, manifest)
-    if not args.quiet:
-        print(report.kpis_markdown(rows, extras))
-        print(f"wrote {out}/kpis.csv, kpis.md, kpis.tex, decisions.csv, manifest.json, run.log and"
-              f" {sum(f.startswith('figures/') for f in files)} figures")
+    run_study(args.study, scenario=args.scenario, schemes=args.schemes, snapshots=args.snapshots, out=args.out,
+              workers=args.workers, backend=args.backend, resume=bool(args.resume), overwrite=bool(args.overwrite),
+              results=args.results, checkpoint_every=args.checkpoint_every, max_memory_gb=args.max_memory_gb,
+              scheduler=args.scheduler, connect_timeout_s=args.connect_timeout, verbose=args.verbose,
+              quiet=args.quiet, command=" ".join(["lmcsn"] + sys.argv[1:]), open_tables=False)
     return 0
 
 
@@ -376,17 +170,65 @@ def cmd_export(args) -> int:
 
 
 def cmd_solvers(args) -> int:
-    from .compare import FORMULATIONS, LP_FORMULATIONS
+    from .compare import formulations, suitable_solvers
     from .formulations.common import SOLVERS, installed_solvers
-    from .formulations.illumination import SUITS
 
     have = installed_solvers()
     print(f"{'solver':10s} {'installed':9s} formulations")
     for s in SOLVERS:
-        forms = [f for f in FORMULATIONS
-                 if s in SUITS[LP_FORMULATIONS[f] if f in LP_FORMULATIONS else "milp"]]
+        forms = [f for f in formulations() if s in suitable_solvers(f)]
         note = " (QP form: -eps ||x||^2 added)" if s == "osqp" else ""
         print(f"{s:10s} {'yes' if s in have else 'no':9s} {', '.join(forms)}{note}")
+    return 0
+
+
+def cmd_matrices(args) -> int:
+    import datetime as dt
+    import shutil
+    from pathlib import Path
+
+    from . import __version__, matrices, runner, store
+
+    study = load_study(args.study)
+    cfg = study.scenario(args.scenario)
+    n = check_snapshots(args.snapshots if args.snapshots is not None else default_snapshots(cfg, 1), cfg)
+    try:
+        matrices.parquet_modules()
+    except ImportError as exc:
+        raise ConfigError("lmcsn matrices", "Parquet tables", str(exc)) from None
+    out = Path(args.out if args.out else Path("runs") / f"{cfg.study.name}_matrices")
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", str(out), "a directory (this path is an existing file)")
+    if out.is_dir() and any(out.iterdir()):  # only an earlier `lmcsn matrices` output is replaced
+        try:
+            old = json.loads((out / "manifest.json").read_text())
+        except (OSError, ValueError):
+            old = {}
+        if "matrices" not in old:
+            raise ConfigError("--out", str(out), "a new or empty directory, or an earlier `lmcsn matrices` output")
+        for child in out.iterdir():
+            if child.is_dir() and child.name.isdigit():
+                shutil.rmtree(child)
+        (out / "cells.parquet").unlink(missing_ok=True)
+    manifest = {"study_file": str(args.study), "study_sha256": study.sha256, "scenario": cfg.scenario,
+                "snapshots_requested": n, "matrices": list(matrices.MATRICES), "package_version": __version__,
+                "versions": store.versions(), "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(),
+                "complete": False}
+    try:
+        store.write_manifest(out, manifest)
+    except OSError as exc:
+        raise ConfigError("--out", str(out), f"a writable directory ({exc.strerror})") from None
+    progress = runner.Progress(n, f"{cfg.scenario} matrices", args.quiet)
+    files = []
+    for m in matrices.snapshots(cfg, n_snapshots=n):
+        files += matrices.write_snapshot(m, out, write_cells=m.index == 0)
+        progress.step()
+    manifest.update(complete=True, files=[str(Path(f).relative_to(out)) for f in files],
+                    finished_utc=dt.datetime.now(dt.timezone.utc).isoformat())
+    store.write_manifest(out, manifest)
+    if not args.quiet:
+        print(f"wrote {n} snapshot(s) of {cfg.scenario} to {out}/: NNNNN/{{{','.join(matrices.MATRICES)}}}.npz,"
+              " NNNNN/{satellites,links}.parquet, cells.parquet, manifest.json")
     return 0
 
 
@@ -399,15 +241,16 @@ def cmd_compare(args) -> int:
 
     study = load_study(args.study)
     cfg = study.scenario(args.scenario)
-    forms = compare.FORMULATIONS if args.formulations is None else [x.strip() for x in args.formulations.split(",")]
+    known = compare.formulations()
+    forms = known if args.formulations is None else [x.strip() for x in args.formulations.split(",")]
     for f in forms:
-        if f not in compare.FORMULATIONS:
-            raise ConfigError("--formulations", f, "a comma-separated list of " + ", ".join(compare.FORMULATIONS))
+        if f not in known:
+            raise ConfigError("--formulations", f, "a comma-separated list of " + ", ".join(known))
     solvers = installed_solvers() if args.solvers is None else [x.strip() for x in args.solvers.split(",")]
     for s in solvers:
         if s not in SOLVERS:
             raise ConfigError("--solvers", s, "a comma-separated list of " + ", ".join(SOLVERS))
-    n = _n_snapshots(args.snapshots if args.snapshots is not None else _default_n(cfg, 3), cfg)
+    n = check_snapshots(args.snapshots if args.snapshots is not None else default_snapshots(cfg, 3), cfg)
     out = Path(args.out if args.out else Path("runs") / f"{cfg.study.name}_compare")
     out.mkdir(parents=True, exist_ok=True)
     for old in ("solvers.csv", "solvers.md", "solvers.tex"):
@@ -612,6 +455,17 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--snapshots", type=int, default=6, help="snapshots of the reference study (default 6)")
     v.add_argument("--json", action="store_true", help="machine-readable output on stdout (default: a markdown table)")
     v.set_defaults(func=cmd_validate)
+
+    mx = _sub(sub, "matrices", "write each snapshot's gain, received-SNR and interference-coupling matrices (scipy"
+              " sparse .npz) with Parquet tables of its cells, satellites and links, for other tools",
+              ["lmcsn matrices studies/paper.toml --scenario ue100 --snapshots 2 --out /tmp/paper_matrices"])
+    mx.add_argument("study", help=study_help)
+    mx.add_argument("--scenario", default=None, help=scen_help)
+    mx.add_argument("--snapshots", type=int, default=None, help="snapshots (default 1)")
+    mx.add_argument("--out", default=None, help="output directory (default runs/STUDY_NAME_matrices); one"
+                    " sub-directory NNNNN per snapshot, cells.parquet, manifest.json")
+    mx.add_argument("--quiet", action="store_true", help="no progress and no summary on stdout (default: both)")
+    mx.set_defaults(func=cmd_matrices)
 
     sv = _sub(sub, "solvers", "installed cvxpy solvers and the formulations each can take", ["lmcsn solvers"])
     sv.set_defaults(func=cmd_solvers)

@@ -1,27 +1,50 @@
 """Solver comparison: every formulation on every suitable solver on the same snapshots.
 
-For each snapshot (demand = the bits falling due, from the traffic model in steady state):
-- illumination_lp / _maxmin / _pf: the relaxation on each solver, rounded to a feasible frame;
-  objective = the rounded frame's value, bound = the relaxed optimum, gap = (bound - objective) / |bound|;
-- illumination_milp: on a compact sub-instance of ``milp_cells`` cells (HiGHS), objective = the MILP
-  optimum, bound = the relaxation of the same sub-instance (Clarabel), gap as above, i.e. the true
-  integrality gap there; the relaxation-plus-rounding result on the same sub-instance is reported as
-  formulation ``illumination_lp@sub`` so the two can be compared directly.
-Combinations a solver cannot take are recorded as "not_applicable"; failures keep their status.
+The formulations are the registered schemes with ``compare`` set (lmcsn_opt.scheme.register; by default the
+cvxpy schemes with a ``solver`` option). For each snapshot (demand = the bits falling due, from the traffic
+model in steady state) each one is asked for its rows:
+- a scheme with its own ``compare_rows(cfg, snap, solvers, cache, sub_cells)`` gives them (illumination_milp:
+  the MILP on a compact sub-instance of ``milp_cells`` cells, objective = the MILP optimum, bound = the
+  relaxation of the same sub-instance, i.e. the true integrality gap there, and the relaxation-plus-rounding
+  result on the same sub-instance as formulation ``illumination_lp@sub``);
+- any other decides the snapshot once per solver, its ``solver`` option set to it (illumination_lp / _maxmin /
+  _pf: the relaxation rounded to a feasible frame; objective = the rounded frame's value, bound = the relaxed
+  optimum, gap = (bound - objective) / |bound|).
+Combinations a solver cannot take (not among the scheme's ``suitable_solvers``) are recorded as
+"not_applicable"; failures keep their status.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from . import orbits, snapshot, traffic
-from .scheme import SolveInfo
+from .scheme import SolveInfo, registry
 
 SOLVER_HEADER = ("scenario", "formulation", "solver", "snapshot", "status", "objective", "bound", "gap", "compile_s",
                  "solve_s", "iterations")
-LP_FORMULATIONS = {"illumination_lp": "max_served", "illumination_lp_maxmin": "max_min",
-                   "illumination_lp_pf": "proportional_fair"}
-FORMULATIONS = tuple(LP_FORMULATIONS) + ("illumination_milp",)
+
+
+def formulations() -> tuple[str, ...]:
+    """The schemes `lmcsn compare` runs by default (registered with compare=True)."""
+    return tuple(n for n, e in registry().items() if e.compare)
+
+
+def suitable_solvers(name: str) -> tuple[str, ...]:
+    """Solvers scheme ``name`` can take with its default options (its ``suitable_solvers`` or its ``solver``
+    option's choices)."""
+    entry = registry()[name]
+    opts = entry.options()
+    fn = getattr(entry.factory, "suitable_solvers", None)
+    if fn is not None:
+        return tuple(fn(opts))
+    field = entry.options.__dataclass_fields__.get("solver")
+    if field is None:
+        return ()
+    choices = field.metadata.get("choices") or ()
+    return tuple(choices() if callable(choices) else choices)
 
 
 def _row(cfg, form, solver, k, info: SolveInfo) -> dict:
@@ -44,19 +67,30 @@ def compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int = 150,
         return _compare(cfg, formulations, solvers, n_snapshots, milp_cells, progress)
 
 
+def _decide_rows(cfg, name: str, snap, solvers, cache: dict) -> list[tuple[str, str, SolveInfo]]:
+    """One decision per suitable solver, the scheme's ``solver`` option set to it (built once per solver)."""
+    entry = registry()[name]
+    base = cfg.scheme_options.get(name) or entry.options()
+    suits = suitable_solvers(name)
+    rows = []
+    for s in solvers:
+        if s not in suits:
+            rows.append((name, s, SolveInfo(solver=s, status="not_applicable")))
+            continue
+        if s not in cache:
+            cache[s] = entry.factory(cfg, dataclasses.replace(base, solver=s))
+        dec, _ = cache[s].decide(snap, None)
+        rows.append((name, s, dec.info))
+    return rows
+
+
 def _compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int, progress) -> list[dict]:
-    import dataclasses
-
-    from .formulations import illumination as il
-    from .formulations import milp
-    from .formulations.common import link_data
-    from .formulations.rounding import round_pattern
-
+    reg = registry()
     scene = snapshot.build_scene(cfg)
     ues = traffic.drop_ues(scene)
     eph = orbits.ephemeris_from_config(cfg, n_snapshots)
     rows = []
-    solvers_ = {}
+    caches: dict = {form: {} for form in formulations}
     for k in range(n_snapshots):
         drop, first = orbits.drop_of(cfg, n_snapshots, k)
         if first:  # each drop (time.drops) starts its own traffic
@@ -66,52 +100,18 @@ def _compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int, prog
         tstate = traffic.after_service(tstate, req, req)
         snap = snap.with_demand(np.bincount(ues.cell, weights=np.where(np.isinf(req), 0, req),
                                             minlength=scene.n_cells))
-        data = link_data(snap, cfg)
-        F = il.frame_slots(snap, cfg, data.link)
         for form in formulations:
-            if form in LP_FORMULATIONS:
-                objective = LP_FORMULATIONS[form]
-                for s in solvers:
-                    if s not in il.SUITS[objective]:
-                        rows.append(_row(cfg, form, s, k, SolveInfo(solver=s, status="not_applicable")))
-                        continue
-                    key = (form, s)
-                    if key not in solvers_:
-                        opts = il.IlluminationOptions(objective=objective, solver=s)
-                        solvers_[key] = il._Relaxed(cfg, opts)
-                    x, info = solvers_[key].solve_relaxed(data)
-                    if x is not None:
-                        a = round_pattern(x, data.cell, data.sat, data.cliques, F, data.beams_per_sat, data.n_cells,
-                                          data.rate_bits)
-                        info = dataclasses.replace(info, objective=il.objective_value(objective, data, a.mean(axis=0)))
-                    rows.append(_row(cfg, form, s, k, info))
-            elif form == "illumination_milp":
-                sub = milp.sub_instance(data, milp_cells)
-                relax = il._Relaxed(cfg, il.IlluminationOptions(objective="max_served", solver="clarabel"))
-                x, linfo = relax.solve_relaxed(sub)
-                if x is not None:
-                    a = round_pattern(x, sub.cell, sub.sat, sub.cliques, F, sub.beams_per_sat, sub.n_cells,
-                                      sub.rate_bits)
-                    rounded = il.objective_value("max_served", sub, a.mean(axis=0))
-                    rows.append(_row(cfg, "illumination_lp@sub", "clarabel", k,
-                                     dataclasses.replace(linfo, objective=rounded)))
-                for s in solvers:
-                    if s not in il.SUITS["milp"]:
-                        rows.append(_row(cfg, form, s, k, SolveInfo(solver=s, status="not_applicable")))
-                        continue
-                    _, info = milp.solve_milp(sub, F, "max_served", s, 120.0)
-                    if x is not None:
-                        info = dataclasses.replace(info, bound=linfo.bound)
-                    rows.append(_row(cfg, form, s, k, info))
-            else:
-                raise ValueError(form)
+            hook = getattr(reg[form].factory, "compare_rows", None)
+            got = (hook(cfg, snap, solvers, caches[form], sub_cells=milp_cells) if hook is not None
+                   else _decide_rows(cfg, form, snap, solvers, caches[form]))
+            rows += [_row(cfg, f, s, k, info) for f, s, info in got]
         if progress is not None:
             progress.step()
     return rows
 
 
 def _fmt(v) -> str:
-    from .report import _fmt as fmt
+    from .report import fmt_value as fmt
 
     return fmt(v, 6)
 

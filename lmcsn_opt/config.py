@@ -23,22 +23,10 @@ from typing import Any
 
 import re as _re
 
+from .options import ConfigError, allowed_values, option
+from .scheme import import_scheme_modules, registry, scheme_names
+
 _SAFE_NAME = _re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
-
-
-class ConfigError(ValueError):
-    """A bad study: names the key, the offending value and what is allowed."""
-
-    def __init__(self, key: str, value: Any, allowed: str):
-        self.key, self.value, self.allowed = key, value, allowed
-        super().__init__(f"{key} = {_show(value)}: {allowed}")
-
-
-def _show(value: Any) -> str:
-    """repr of a bad value; an integer beyond 64 bits as its size (its repr may fail: int max str digits)."""
-    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
-        return f"<{value.bit_length()}-bit integer>"
-    return repr(value)
 
 
 def _name(key: str) -> str:
@@ -64,55 +52,44 @@ def _check_integers(node: Any, key: str) -> None:
 _MISSING = object()
 
 
-def _opt(default, doc, unit="", lo=None, hi=None, lo_open=False, choices=None, kind=None, item_choices=None):
-    """Declare one study key (dataclass field with validation metadata)."""
-    if kind is None:
-        kind = type(default).__name__ if default is not None else "float"
-    meta = dict(doc=doc, unit=unit, lo=lo, hi=hi, lo_open=lo_open, choices=choices, kind=kind,
-                item_choices=item_choices)
-    if isinstance(default, (list, tuple)):
-        return field(default_factory=lambda d=tuple(default): d, metadata=meta)
-    return field(default=default, metadata=meta)
-
-
 @dataclass(frozen=True)
 class StudySection:
-    name: str = _opt("study", "Study name, used in reports.")
-    seed: int = _opt(1, "Study seed; every random draw derives from it (SeedSequence spawning).", lo=0)
-    epoch_utc: str = _opt("2025-01-01T00:00:00Z", "UTC epoch of the Walker elements and of t = 0 (ISO 8601).",
+    name: str = option("study", "Study name, used in reports.")
+    seed: int = option(1, "Study seed; every random draw derives from it (SeedSequence spawning).", lo=0)
+    epoch_utc: str = option("2025-01-01T00:00:00Z", "UTC epoch of the Walker elements and of t = 0 (ISO 8601).",
                           kind="datetime")
-    description: str = _opt("", "Free text.")
+    description: str = option("", "Free text.")
 
 
 @dataclass(frozen=True)
 class ConstellationSection:
-    pattern: str = _opt("walker_delta", "Walker pattern (RAAN spread 360 deg for delta, 180 deg for star).",
+    pattern: str = option("walker_delta", "Walker pattern (RAAN spread 360 deg for delta, 180 deg for star).",
                         choices=("walker_delta", "walker_star"))
-    planes: int = _opt(60, "Number of orbital planes P.", lo=1, hi=1000)
-    sats_per_plane: int = _opt(30, "Satellites per plane S.", lo=1, hi=1000)
-    phasing: int = _opt(1, "Walker phasing factor F (0 .. P-1): inter-plane phase offset F*360/(P*S) deg.", lo=0)
-    inclination_deg: float = _opt(55.0, "Orbit inclination.", "deg", lo=0.0, hi=180.0)
-    altitude_km: float = _opt(508.0, "Circular orbit altitude above the WGS 84 equatorial radius.", "km",
+    planes: int = option(60, "Number of orbital planes P.", lo=1, hi=1000)
+    sats_per_plane: int = option(30, "Satellites per plane S.", lo=1, hi=1000)
+    phasing: int = option(1, "Walker phasing factor F (0 .. P-1): inter-plane phase offset F*360/(P*S) deg.", lo=0)
+    inclination_deg: float = option(55.0, "Orbit inclination.", "deg", lo=0.0, hi=180.0)
+    altitude_km: float = option(508.0, "Circular orbit altitude above the WGS 84 equatorial radius.", "km",
                               lo=150.0, hi=40000.0)
-    raan_spread_deg: float | None = _opt(None, "RAAN spread of the planes; default 360 (delta) or 180 (star).",
+    raan_spread_deg: float | None = option(None, "RAAN spread of the planes; default 360 (delta) or 180 (star).",
                                          "deg", lo=0.0, hi=360.0, lo_open=True)
-    raan0_deg: float = _opt(0.0, "RAAN of plane 0.", "deg", lo=-360.0, hi=360.0)
-    propagator: str = _opt("j2", "Orbit propagator: two-body, secular J2, or SGP4 through skyfield/sgp4.",
+    raan0_deg: float = option(0.0, "RAAN of plane 0.", "deg", lo=-360.0, hi=360.0)
+    propagator: str = option("j2", "Orbit propagator: two-body, secular J2, or SGP4 through skyfield/sgp4.",
                            choices=("kepler", "j2", "sgp4"))
 
 
 @dataclass(frozen=True)
 class TimeSection:
-    n_snapshots: int = _opt(600, "Number of snapshots S.", lo=1, hi=1_000_000)
-    snapshot_s: float = _opt(10.0, "Snapshot length; topology is frozen inside a snapshot.", "s", lo=0.0, lo_open=True)
-    slot_s: float = _opt(0.001, "Slot length inside a snapshot (beam hopping and PF scheduling).", "s",
+    n_snapshots: int = option(600, "Number of snapshots S.", lo=1, hi=1_000_000)
+    snapshot_s: float = option(10.0, "Snapshot length; topology is frozen inside a snapshot.", "s", lo=0.0, lo_open=True)
+    slot_s: float = option(0.001, "Slot length inside a snapshot (beam hopping and PF scheduling).", "s",
                          lo=0.0, lo_open=True)
-    start_offset_s: float = _opt(0.0, "Time of snapshot 0 after the epoch.", "s", lo=0.0)
-    warmup_snapshots: int = _opt(6, "Snapshots run before each drop and discarded (times t0 - warmup_snapshots *"
+    start_offset_s: float = option(0.0, "Time of snapshot 0 after the epoch.", "s", lo=0.0)
+    warmup_snapshots: int = option(6, "Snapshots run before each drop and discarded (times t0 - warmup_snapshots *"
                                  " snapshot_s .. t0 - snapshot_s, t0 the drop's start), so that queues, dropped"
                                  " bits and PF averages start in their steady state (none under full buffer);"
                                  " docs/MODEL.md.", lo=0, hi=100_000)
-    drops: int = _opt(1, "Drops: the snapshots split into this many runs of consecutive snapshots, drop d starting"
+    drops: int = option(1, "Drops: the snapshots split into this many runs of consecutive snapshots, drop d starting"
                       " d / drops of the constellation's pattern period after start_offset_s, each with its own"
                       " warm-up and a fresh scheme and control-plane state, so that a study shorter than the"
                       " period samples all of its geometry; 1: one run from start_offset_s; docs/MODEL.md.",
@@ -121,52 +98,52 @@ class TimeSection:
 
 @dataclass(frozen=True)
 class RadioSection:
-    carrier_ghz: float = _opt(3.65, "Carrier frequency f0.", "GHz", lo=0.1, hi=100.0)
-    bandwidth_mhz: float = _opt(30.0, "Channel bandwidth W.", "MHz", lo=0.0, lo_open=True, hi=10000.0)
-    ue_g_over_t_db_per_k: float = _opt(-33.62, "UE figure of merit G/T (antenna gain over system noise temperature).",
+    carrier_ghz: float = option(3.65, "Carrier frequency f0.", "GHz", lo=0.1, hi=100.0)
+    bandwidth_mhz: float = option(30.0, "Channel bandwidth W.", "MHz", lo=0.0, lo_open=True, hi=10000.0)
+    ue_g_over_t_db_per_k: float = option(-33.62, "UE figure of merit G/T (antenna gain over system noise temperature).",
                                        "dB/K", lo=-60.0, hi=40.0)
-    scintillation_and_other_loss_db: float = _opt(5.5, "Scintillation and other losses (fixed, added to path loss).",
+    scintillation_and_other_loss_db: float = option(5.5, "Scintillation and other losses (fixed, added to path loss).",
                                                   "dB", lo=0.0, hi=50.0)
-    atmospheric_model: str = _opt("p676_cosecant", "Atmospheric absorption: zenith attenuation times 1/sin(elevation)"
+    atmospheric_model: str = option("p676_cosecant", "Atmospheric absorption: zenith attenuation times 1/sin(elevation)"
                                   " (ITU-R P.676 Annex 2 slant path), or none.", choices=("p676_cosecant", "none"))
-    atmospheric_zenith_loss_db: float = _opt(0.04, "Zenith gaseous attenuation for p676_cosecant (ITU-R P.676-13"
+    atmospheric_zenith_loss_db: float = option(0.04, "Zenith gaseous attenuation for p676_cosecant (ITU-R P.676-13"
                                              " Fig. 10/11: about 0.04 dB at 3-4 GHz, standard atmosphere).",
                                              "dB", lo=0.0, hi=20.0)
-    shadow_fading: str = _opt("tr38811_los", "Shadow fading: log-normal with TR 38.811 Table 6.6.2-1..3 LOS sigma"
+    shadow_fading: str = option("tr38811_los", "Shadow fading: log-normal with TR 38.811 Table 6.6.2-1..3 LOS sigma"
                               " versus elevation, or none.", choices=("tr38811_los", "none"))
-    environment: str = _opt("suburban_rural", "TR 38.811 environment for the shadow-fading table.",
+    environment: str = option("suburban_rural", "TR 38.811 environment for the shadow-fading table.",
                             choices=("dense_urban", "urban", "suburban_rural"))
-    shadow_margin_db: float = _opt(3.0, "Shadowing margin of the analytical link budget (TR 38.821 Table 6.1.3.3-1).",
+    shadow_margin_db: float = option(3.0, "Shadowing margin of the analytical link budget (TR 38.821 Table 6.1.3.3-1).",
                                    "dB", lo=0.0, hi=30.0)
-    elevation_mask_deg: float = _opt(10.0, "Minimum elevation for a satellite to see (serve or interfere at) a point.",
+    elevation_mask_deg: float = option(10.0, "Minimum elevation for a satellite to see (serve or interfere at) a point.",
                                      "deg", lo=0.0, hi=89.0)
-    element_pattern: str = _opt("cos_q", "Array element pattern: cos^q of the off-boresight angle (default q ="
+    element_pattern: str = option("cos_q", "Array element pattern: cos^q of the off-boresight angle (default q ="
                                 " 1.5, the scan loss of patch elements in a large array, docs/MODEL.md), TR 38.901"
                                 " Table 7.3-1 (a terrestrial sector-panel element), or isotropic.",
                                 choices=("tr38901", "cos_q", "isotropic"))
-    element_max_gain_dbi: float = _opt(5.0, "Element peak gain: 5 dBi ~ pi, the gain of a half-wavelength cell of a"
+    element_max_gain_dbi: float = option(5.0, "Element peak gain: 5 dBi ~ pi, the gain of a half-wavelength cell of a"
                                        " large matched array (TR 38.901 Table 7.3-1 uses 8 dBi). Under"
                                        " eirp_reference = array_boresight it changes no received power.", "dBi",
                                        lo=-10.0, hi=30.0)
-    element_beamwidth_deg: float = _opt(65.0, "Element 3 dB beamwidth for tr38901 (Table 7.3-1: 65 deg).", "deg",
+    element_beamwidth_deg: float = option(65.0, "Element 3 dB beamwidth for tr38901 (Table 7.3-1: 65 deg).", "deg",
                                         lo=1.0, hi=180.0)
-    element_sla_db: float = _opt(30.0, "Element side-lobe attenuation / front-back ratio for tr38901 (30 dB).", "dB",
+    element_sla_db: float = option(30.0, "Element side-lobe attenuation / front-back ratio for tr38901 (30 dB).", "dB",
                                  lo=0.0, hi=100.0)
-    cos_q_exponent: float = _opt(1.5, "Exponent q of the cos^q element pattern (power): 1 is the projected-aperture"
+    cos_q_exponent: float = option(1.5, "Exponent q of the cos^q element pattern (power): 1 is the projected-aperture"
                                  " limit, 1.3-1.8 the scan loss measured on patch arrays.", lo=0.0, hi=50.0)
-    eirp_reference: str = _opt("array_boresight", "Where the configured EIRP density holds: at array boresight"
+    eirp_reference: str = option("array_boresight", "Where the configured EIRP density holds: at array boresight"
                                " (steered beams lose scan gain) or at every beam's own peak.",
                                choices=("array_boresight", "beam_peak"))
 
 
 @dataclass(frozen=True)
 class BeamSection:
-    beams_per_satellite: int = _opt(50, "Maximum number of simultaneously lit beams per satellite.", lo=1, hi=10000)
-    array_x: int = _opt(20, "Array elements along the satellite x axis (along-track).", lo=1, hi=1024)
-    array_y: int = _opt(20, "Array elements along the satellite y axis (cross-track).", lo=1, hi=1024)
-    eirp_density_dbw_per_mhz: float = _opt(41.41, "EIRP density per beam (see radio.eirp_reference).", "dBW/MHz",
+    beams_per_satellite: int = option(50, "Maximum number of simultaneously lit beams per satellite.", lo=1, hi=10000)
+    array_x: int = option(20, "Array elements along the satellite x axis (along-track).", lo=1, hi=1024)
+    array_y: int = option(20, "Array elements along the satellite y axis (cross-track).", lo=1, hi=1024)
+    eirp_density_dbw_per_mhz: float = option(41.41, "EIRP density per beam (see radio.eirp_reference).", "dBW/MHz",
                                            lo=-50.0, hi=100.0)
-    h3_resolution: int = _opt(4, "H3 resolution of the cells these beams aim at.", lo=0, hi=10)
+    h3_resolution: int = option(4, "H3 resolution of the cells these beams aim at.", lo=0, hi=10)
 
 
 def _broadcast_defaults():
@@ -175,163 +152,163 @@ def _broadcast_defaults():
 
 @dataclass(frozen=True)
 class AreaSection:
-    lat_min_deg: float = _opt(25.0, "Target area: southern latitude.", "deg", lo=-90.0, hi=90.0)
-    lat_max_deg: float = _opt(45.0, "Target area: northern latitude.", "deg", lo=-90.0, hi=90.0)
-    lon_min_deg: float = _opt(90.0, "Target area: western longitude.", "deg", lo=-180.0, hi=180.0)
-    lon_max_deg: float = _opt(110.0, "Target area: eastern longitude.", "deg", lo=-180.0, hi=180.0)
-    interference_margin_km: float = _opt(600.0, "Width of the ring of service cells around the target area on which"
+    lat_min_deg: float = option(25.0, "Target area: southern latitude.", "deg", lo=-90.0, hi=90.0)
+    lat_max_deg: float = option(45.0, "Target area: northern latitude.", "deg", lo=-90.0, hi=90.0)
+    lon_min_deg: float = option(90.0, "Target area: western longitude.", "deg", lo=-180.0, hi=180.0)
+    lon_max_deg: float = option(110.0, "Target area: eastern longitude.", "deg", lo=-180.0, hi=180.0)
+    interference_margin_km: float = option(600.0, "Width of the ring of service cells around the target area on which"
                                          " interfering satellites light their (background) beams.", "km",
                                          lo=0.0, hi=5000.0)
 
 
 @dataclass(frozen=True)
 class CellsSection:
-    sample_resolution_offset: int = _opt(1, "UE sample points per cell: centres of the H3 children this many"
+    sample_resolution_offset: int = option(1, "UE sample points per cell: centres of the H3 children this many"
                                          " resolutions finer (0: the centre only, 1: 7 points, 2: 49).", lo=0, hi=3)
-    candidate_satellites_per_cell: int = _opt(5, "Candidate serving links per target service cell: its highest-"
+    candidate_satellites_per_cell: int = option(5, "Candidate serving links per target service cell: its highest-"
                                               "elevation visible satellites.", lo=1, hi=50)
-    n_asset_threshold_db: float = _opt(-6.0, "SSB SNR above which a satellite counts toward N-asset coverage.", "dB",
+    n_asset_threshold_db: float = option(-6.0, "SSB SNR above which a satellite counts toward N-asset coverage.", "dB",
                                        lo=-50.0, hi=50.0)
-    n_hotspots: int = _opt(10, "Hotspot service cells picked at random (seeded) in the target area.", lo=0)
-    ring_neighbours: int = _opt(6, "Nearest satellites of each target satellite that must be interfering"
+    n_hotspots: int = option(10, "Hotspot service cells picked at random (seeded) in the target area.", lo=0)
+    ring_neighbours: int = option(6, "Nearest satellites of each target satellite that must be interfering"
                                 " satellites (the full-ring check).", lo=1, hi=50)
 
 
 @dataclass(frozen=True)
 class TrafficSection:
-    model: str = _opt("poisson_sessions", "Traffic model: Poisson sessions of fixed-size packets, or full buffer.",
+    model: str = option("poisson_sessions", "Traffic model: Poisson sessions of fixed-size packets, or full buffer.",
                       choices=("poisson_sessions", "full_buffer"))
-    ue_per_hotspot_cell: int = _opt(500, "UEs per hotspot service cell.", lo=0)
-    ue_per_cell: int = _opt(100, "UEs per non-hotspot service cell.", lo=0)
-    session_interarrival_s: float = _opt(300.0, "Mean time between session arrivals per UE (rate = 1/this).", "s",
+    ue_per_hotspot_cell: int = option(500, "UEs per hotspot service cell.", lo=0)
+    ue_per_cell: int = option(100, "UEs per non-hotspot service cell.", lo=0)
+    session_interarrival_s: float = option(300.0, "Mean time between session arrivals per UE (rate = 1/this).", "s",
                                          lo=0.0, lo_open=True)
-    session_mean_duration_s: float = _opt(30.0, "Mean session duration (exponential).", "s", lo=0.0, lo_open=True)
-    packet_size_mbyte: float = _opt(0.5, "Packet (session payload) size.", "MByte", lo=0.0, lo_open=True)
-    backlog: str = _opt("deadline", "Unserved bits: queued until their session's end plus session_timeout_s, then"
+    session_mean_duration_s: float = option(30.0, "Mean session duration (exponential).", "s", lo=0.0, lo_open=True)
+    packet_size_mbyte: float = option(0.5, "Packet (session payload) size.", "MByte", lo=0.0, lo_open=True)
+    backlog: str = option("deadline", "Unserved bits: queued until their session's end plus session_timeout_s, then"
                         " dropped (deadline), or queued for ever (unbounded, the model before issue 16).",
                         choices=("deadline", "unbounded"))
-    session_timeout_s: float = _opt(15.0, "Grace time after a session's end: bits of the session still undelivered"
+    session_timeout_s: float = option(15.0, "Grace time after a session's end: bits of the session still undelivered"
                                     " then are dropped (backlog = deadline); 15 s is ITU-T G.1010's preferred"
                                     " delay for bulk data; docs/MODEL.md.", "s", lo=0.0, hi=1e9)
 
 
 @dataclass(frozen=True)
 class AccessSection:
-    prach_period_ms: float = _opt(80.0, "PRACH occasion period.", "ms", lo=0.0, lo_open=True)
-    preambles_handover: int = _opt(10, "Contention preambles reserved for handover per occasion.", lo=1)
-    preambles_initial: int = _opt(54, "Contention preambles for initial access per occasion.", lo=1)
-    max_preamble_transmissions: int = _opt(10, "Maximum preamble transmissions (TS 38.331 preambleTransMax n10).",
+    prach_period_ms: float = option(80.0, "PRACH occasion period.", "ms", lo=0.0, lo_open=True)
+    preambles_handover: int = option(10, "Contention preambles reserved for handover per occasion.", lo=1)
+    preambles_initial: int = option(54, "Contention preambles for initial access per occasion.", lo=1)
+    max_preamble_transmissions: int = option(10, "Maximum preamble transmissions (TS 38.331 preambleTransMax n10).",
                                            lo=1, hi=200)
-    attachment: str = _opt("rsrp", "UE attachment rule.", choices=("rsrp",))
-    backoff_ms: float = _opt(20.0, "Maximum random backoff after a failed attempt (uniform in [0, this]; TS 38.321"
+    attachment: str = option("rsrp", "UE attachment rule.", choices=("rsrp",))
+    backoff_ms: float = option(20.0, "Maximum random backoff after a failed attempt (uniform in [0, this]; TS 38.321"
                              " Table 7.2-1 backoff indicator 2 = 20 ms).", "ms", lo=0.0, hi=10000.0)
 
 
 @dataclass(frozen=True)
 class UserPlaneSection:
-    exclusion_distance_km: float = _opt(51.0, "Cells whose centres are closer than this are adjacent for the"
+    exclusion_distance_km: float = option(51.0, "Cells whose centres are closer than this are adjacent for the"
                                         " avoidance rule. Default: the first-null radius of a 20x20"
                                         " half-wavelength beam at nadir from 508 km (the immediate H3 res-4"
                                         " neighbours).",
                                         "km", lo=0.0, hi=5000.0)
-    association: str = _opt("balanced", "Which satellite serves each target cell: the most even loads over the"
+    association: str = option("balanced", "Which satellite serves each target cell: the most even loads over the"
                             " cell's candidates on target satellites (ties: shortest slant range), or its"
                             " highest-elevation candidate (docs/MODEL.md).", choices=("balanced", "highest_elevation"))
-    avoidance: str = _opt("intra_satellite", "Interference avoidance of the beam-hopping schemes: every beam lit"
+    avoidance: str = option("intra_satellite", "Interference avoidance of the beam-hopping schemes: every beam lit"
                           " in a time-reuse-3 pattern of the grid's colour classes, so adjacent cells of one"
                           " satellite (or of two) are co-lit only when a class holds fewer cells than the beams"
                           " (intra_satellite); no two adjacent cells of any satellites, beams left dark (strict);"
                           " or no rule (none). Adjacent = closer than exclusion_distance_km.",
                           choices=("intra_satellite", "strict", "none"))
-    frame_slots: int = _opt(0, "Slots of the beam-hopping frame; 0 = automatic: under strict avoidance the fewest"
+    frame_slots: int = option(0, "Slots of the beam-hopping frame; 0 = automatic: under strict avoidance the fewest"
                             " slots that light every cell once, otherwise the longest satellite cycle, at least"
                             " min_frame_slots.", lo=0, hi=10000)
-    min_frame_slots: int = _opt(50, "Shortest automatic frame when every beam is lit (a cell's lit share is"
+    min_frame_slots: int = option(50, "Shortest automatic frame when every beam is lit (a cell's lit share is"
                                 " resolved to 1/frame).", lo=1, hi=10000)
-    window_slots: int = _opt(500, "Minimum slots simulated per snapshot (the frame repeated, whole frames); demands"
+    window_slots: int = option(500, "Minimum slots simulated per snapshot (the frame repeated, whole frames); demands"
                              " are scaled to the window and results back to the snapshot.", lo=1, hi=10_000_000)
-    lit_slots_per_ue: float = _opt(2.0, "The window grows (up to max_window_slots and the snapshot) until every cell"
+    lit_slots_per_ue: float = option(2.0, "The window grows (up to max_window_slots and the snapshot) until every cell"
                                    " is lit at least this many times per UE with data in it.", lo=0.0, hi=1000.0)
-    max_window_slots: int = _opt(5000, "Upper bound of the simulated window (slots).", lo=1, hi=10_000_000)
-    pf_implementation: str = _opt("event", "How the PF scheduler runs: event by event over the UEs"
+    max_window_slots: int = option(5000, "Upper bound of the simulated window (slots).", lo=1, hi=10_000_000)
+    pf_implementation: str = option("event", "How the PF scheduler runs: event by event over the UEs"
                                   " of each (cell, sample point) group (event; averages equal to the slot loop's"
                                   " to about 1e-13, so a near-tie may rarely resolve otherwise), the same under"
                                   " full-buffer traffic and slot by slot over every UE otherwise"
                                   " (event_full_buffer: kpis.csv bit-identical to the slot loop under session"
                                   " traffic), or slot by slot always (slot_loop); docs/MODEL.md.",
                                   choices=("event", "event_full_buffer", "slot_loop"))
-    pf_time_constant_slots: float = _opt(100.0, "PF averaging window t_c: R <- (1 - 1/t_c) R + r/t_c every slot.",
+    pf_time_constant_slots: float = option(100.0, "PF averaging window t_c: R <- (1 - 1/t_c) R + r/t_c every slot.",
                                          "slots", lo=1.0, hi=1e7)
-    rate_model: str = _opt("tr36942_shannon", "Link-to-rate mapping: attenuated and truncated Shannon (TR 36.942"
+    rate_model: str = option("tr36942_shannon", "Link-to-rate mapping: attenuated and truncated Shannon (TR 36.942"
                            " Annex A.2) or plain Shannon.", choices=("tr36942_shannon", "shannon"))
-    shannon_alpha: float = _opt(0.6, "Attenuation factor alpha of tr36942_shannon (Table A.2.1.1-1: 0.6 DL).",
+    shannon_alpha: float = option(0.6, "Attenuation factor alpha of tr36942_shannon (Table A.2.1.1-1: 0.6 DL).",
                                 lo=0.0, lo_open=True, hi=1.0)
-    sinr_min_db: float = _opt(-10.0, "SINR below which the rate is zero (Table A.2.1.1-1: -10 dB).", "dB",
+    sinr_min_db: float = option(-10.0, "SINR below which the rate is zero (Table A.2.1.1-1: -10 dB).", "dB",
                               lo=-50.0, hi=50.0)
-    max_spectral_efficiency_bps_per_hz: float = _opt(4.4, "Rate ceiling of tr36942_shannon (Table A.2.1.1-1: 4.4"
+    max_spectral_efficiency_bps_per_hz: float = option(4.4, "Rate ceiling of tr36942_shannon (Table A.2.1.1-1: 4.4"
                                                      " bps/Hz DL).", "bit/s/Hz", lo=0.0, lo_open=True, hi=100.0)
-    background: str = _opt("round_robin", "Scheme of the background beams that interfering satellites light on the"
+    background: str = option("round_robin", "Scheme of the background beams that interfering satellites light on the"
                            " margin cells around the target area.", choices=("round_robin", "none"))
 
 
 @dataclass(frozen=True)
 class KpiSection:
-    peak_layers: int = _opt(1, "MIMO layers in the peak-rate formula (TS 38.306 section 4.1.2).", lo=1, hi=8)
-    peak_modulation_order: int = _opt(6, "Modulation order Q_m of the peak rate (6 = 64QAM, 8 = 256QAM).",
+    peak_layers: int = option(1, "MIMO layers in the peak-rate formula (TS 38.306 section 4.1.2).", lo=1, hi=8)
+    peak_modulation_order: int = option(6, "Modulation order Q_m of the peak rate (6 = 64QAM, 8 = 256QAM).",
                                       choices=(2, 4, 6, 8))
-    subcarrier_spacing_khz: float = _opt(15.0, "Numerology of the peak-rate formula and of the SSB RSRP resource"
+    subcarrier_spacing_khz: float = option(15.0, "Numerology of the peak-rate formula and of the SSB RSRP resource"
                                          " element (FR1; slots of the simulation are time.slot_s).", "kHz",
                                          choices=(15.0, 30.0, 60.0))
-    peak_overhead: float = _opt(0.14, "Overhead OH of the peak rate (TS 38.306: 0.14 for FR1 DL).", lo=0.0, hi=0.9)
-    harq_bler: float = _opt(0.1, "Residual first-transmission BLER that triggers one HARQ retransmission in the"
+    peak_overhead: float = option(0.14, "Overhead OH of the peak rate (TS 38.306: 0.14 for FR1 DL).", lo=0.0, hi=0.9)
+    harq_bler: float = option(0.1, "Residual first-transmission BLER that triggers one HARQ retransmission in the"
                             " user-plane latency.", lo=0.0, hi=0.99)
-    gnb_processing_ms: float = _opt(1.0, "gNB (on board, regenerative payload) processing per message.", "ms", lo=0.0)
-    ue_processing_ms: float = _opt(1.0, "UE processing per message.", "ms", lo=0.0)
-    rrc_processing_ms: float = _opt(3.0, "RRC procedure processing at gNB and at UE for the control-plane latency.",
+    gnb_processing_ms: float = option(1.0, "gNB (on board, regenerative payload) processing per message.", "ms", lo=0.0)
+    ue_processing_ms: float = option(1.0, "UE processing per message.", "ms", lo=0.0)
+    rrc_processing_ms: float = option(3.0, "RRC procedure processing at gNB and at UE for the control-plane latency.",
                                     "ms", lo=0.0)
 
 
 @dataclass(frozen=True)
 class MobilitySection:
-    handover_time_limit_s: float = _opt(1.0, "Time from the start of a handover (snapshot start for nearest, the"
+    handover_time_limit_s: float = option(1.0, "Time from the start of a handover (snapshot start for nearest, the"
                                         " source's loss of SSB for ssb_plan_nearest) within which the UE must"
                                         " complete random access on the target; later is a failure (T310-like).",
                                         "s", lo=0.0, lo_open=True, hi=100.0)
-    a4_threshold_db: float = _opt(-6.0, "Event A4: neighbour SSB-SINR above this (TS 38.331 a4-Threshold).", "dB",
+    a4_threshold_db: float = option(-6.0, "Event A4: neighbour SSB-SINR above this (TS 38.331 a4-Threshold).", "dB",
                                   lo=-50.0, hi=50.0)
-    a4_hysteresis_db: float = _opt(1.0, "Hysteresis of event A4 (TS 38.331 hysteresis).", "dB", lo=0.0, hi=30.0)
-    a4_time_to_trigger_ms: float = _opt(40.0, "Time to trigger of event A4 (TS 38.331 timeToTrigger ms40).", "ms",
+    a4_hysteresis_db: float = option(1.0, "Hysteresis of event A4 (TS 38.331 hysteresis).", "dB", lo=0.0, hi=30.0)
+    a4_time_to_trigger_ms: float = option(40.0, "Time to trigger of event A4 (TS 38.331 timeToTrigger ms40).", "ms",
                                         lo=0.0, hi=10000.0)
-    t1_window_s: float = _opt(10.0, "Duration of condition T1 before the source stops providing SSB (TS 38.331"
+    t1_window_s: float = option(10.0, "Duration of condition T1 before the source stops providing SSB (TS 38.331"
                               " condEventT1 duration): the window in which prepared UEs may execute.", "s",
                               lo=0.0, hi=1000.0)
-    t1_start: str = _opt("per_cell", "Start of condition T1 of the UEs of a cell: the same t1-Threshold for all of"
+    t1_start: str = option("per_cell", "Start of condition T1 of the UEs of a cell: the same t1-Threshold for all of"
                          " them (the network knows when the satellite leaves the cell), so prepared UEs execute"
                          " together, each at its next SSB measurement after time-to-trigger (per_cell); or each UE"
                          " its own start spread uniformly over t1_window_s (per_ue).", choices=("per_cell", "per_ue"))
-    ssb_period_ms: float = _opt(20.0, "SSB burst periodicity: the UEs of a cell evaluate A4 at their own measurement"
+    ssb_period_ms: float = option(20.0, "SSB burst periodicity: the UEs of a cell evaluate A4 at their own measurement"
                                 " occasion, uniformly within one period (TS 38.213 section 4.1: 20 ms).", "ms",
                                 lo=0.0, hi=1000.0)
-    rlf_sinr_db: float = _opt(-8.0, "Radio link failure: serving SSB-SINR below this (Qout) for"
+    rlf_sinr_db: float = option(-8.0, "Radio link failure: serving SSB-SINR below this (Qout) for"
                               " handover_time_limit_s.", "dB", lo=-50.0, hi=50.0)
 
 
-def _user_plane_schemes() -> tuple[str, ...]:
-    from .scheme import scheme_names
-
-    return scheme_names()
 CONTROL_PLANE_SCHEMES = ("nearest", "ssb_plan_nearest")
 
 
 @dataclass(frozen=True)
 class SchemesSection:
-    user_plane: tuple = _opt(["round_robin"], "User-plane (beam illumination) schemes to run. A scenario may list"
+    modules: tuple = option([], "Python modules to import before the study is checked: each registers its own"
+                            " schemes (docs/EXTENDING.md). Importable from the run's processes: installed, or on"
+                            " PYTHONPATH. Installed packages can instead declare an entry point in the group"
+                            " lmcsn_opt.schemes.", kind="list[module]")
+    user_plane: tuple = option(["round_robin"], "User-plane (beam illumination) schemes to run. A scenario may list"
                              " its own ([scenarios.NAME.schemes]); `lmcsn run --schemes` runs one list in every"
                              " scenario.", kind="list[str]",
-                             item_choices=_user_plane_schemes)
-    scheduler: str = _opt("proportional_fair", "Radio-resource scheduler inside a lit beam.",
+                             item_choices=scheme_names)
+    scheduler: str = option("proportional_fair", "Radio-resource scheduler inside a lit beam.",
                           choices=("proportional_fair",))
-    control_plane: tuple = _opt(["nearest", "ssb_plan_nearest"], "Control-plane (access and mobility) schemes.",
+    control_plane: tuple = option(["nearest", "ssb_plan_nearest"], "Control-plane (access and mobility) schemes.",
                                 kind="list[str]", item_choices=CONTROL_PLANE_SCHEMES)
 
 
@@ -339,35 +316,35 @@ class SchemesSection:
 class CalibrationSection:
     """The single-satellite calibration layout of TR 38.821 section 6.1.1 (`lmcsn calibrate`)."""
 
-    altitude_km: float = _opt(600.0, "Satellite altitude of the calibration layout.", "km", lo=150.0, hi=40000.0)
-    elevation_deg: float = _opt(90.0, "Elevation of the satellite at the reference point (the centre beam's aim).",
+    altitude_km: float = option(600.0, "Satellite altitude of the calibration layout.", "km", lo=150.0, hi=40000.0)
+    elevation_deg: float = option(90.0, "Elevation of the satellite at the reference point (the centre beam's aim).",
                                 "deg", lo=10.0, hi=90.0)
-    antenna: str = _opt("circular_aperture", "Satellite antenna: the circular aperture of TR 38.811 section 6.4.1,"
+    antenna: str = option("circular_aperture", "Satellite antenna: the circular aperture of TR 38.811 section 6.4.1,"
                         " or the [service_beams] planar array steered to every beam.",
                         choices=("circular_aperture", "phased_array"))
-    aperture_radius_m: float = _opt(1.0, "Radius a of the circular aperture (TR 38.821 Table 6.1.1.1-1, Set-1"
+    aperture_radius_m: float = option(1.0, "Radius a of the circular aperture (TR 38.821 Table 6.1.1.1-1, Set-1"
                                     " S-band LEO: 2 m diameter).", "m", lo=0.0, lo_open=True, hi=100.0)
-    peak_gain_dbi: float = _opt(30.0, "Peak gain G_max of the circular aperture (Set-1 S-band LEO: 30 dBi).", "dBi",
+    peak_gain_dbi: float = option(30.0, "Peak gain G_max of the circular aperture (Set-1 S-band LEO: 30 dBi).", "dBi",
                                 lo=0.0, hi=80.0)
-    eirp_density_dbw_per_mhz: float = _opt(34.0, "EIRP density of every beam, held constant: Tx power = density + 10"
+    eirp_density_dbw_per_mhz: float = option(34.0, "EIRP density of every beam, held constant: Tx power = density + 10"
                                            " log10(beam bandwidth / MHz) - G_max (Set-1 S-band LEO-600: 34).",
                                            "dBW/MHz", lo=-50.0, hi=100.0)
-    frequency_reuse: int = _opt(1, "Frequency reuse factor: 1 (every beam the whole band) or 3 (a third each,"
+    frequency_reuse: int = option(1, "Frequency reuse factor: 1 (every beam the whole band) or 3 (a third each,"
                                 " no two adjacent beams alike).", choices=(1, 3))
-    serving_tiers: int = _opt(2, "Tiers of serving beams around the centre beam (2: the TR's 19 beams).", lo=0, hi=10)
-    interfering_tiers: int = _opt(2, "Further tiers of interfering beams around the serving ones (TR 38.821"
+    serving_tiers: int = option(2, "Tiers of serving beams around the centre beam (2: the TR's 19 beams).", lo=0, hi=10)
+    interfering_tiers: int = option(2, "Further tiers of interfering beams around the serving ones (TR 38.821"
                                   " Figure 6.1.1.1-1: up to 4).", lo=0, hi=10)
-    ue_antenna_gain_dbi: float = _opt(0.0, "UE antenna gain (handheld, TR 38.821 Table 6.1.1.1-3: 0 dBi).", "dBi",
+    ue_antenna_gain_dbi: float = option(0.0, "UE antenna gain (handheld, TR 38.821 Table 6.1.1.1-3: 0 dBi).", "dBi",
                                       lo=-30.0, hi=60.0)
-    ue_noise_figure_db: float = _opt(7.0, "UE noise figure (handheld: 7 dB).", "dB", lo=0.0, hi=30.0)
-    ue_temperature_k: float = _opt(290.0, "UE antenna temperature (handheld: 290 K).", "K", lo=0.0, lo_open=True,
+    ue_noise_figure_db: float = option(7.0, "UE noise figure (handheld: 7 dB).", "dB", lo=0.0, hi=30.0)
+    ue_temperature_k: float = option(290.0, "UE antenna temperature (handheld: 290 K).", "K", lo=0.0, lo_open=True,
                                    hi=5000.0)
-    n_ues: int = _opt(20000, "UEs dropped uniformly in the serving beams.", lo=10, hi=10_000_000)
-    reference_coupling_loss_db: tuple = _opt([], "Published coupling loss p5, p50, p95 to compare with (empty: none).",
+    n_ues: int = option(20000, "UEs dropped uniformly in the serving beams.", lo=10, hi=10_000_000)
+    reference_coupling_loss_db: tuple = option([], "Published coupling loss p5, p50, p95 to compare with (empty: none).",
                                              "dB", kind="list[float]")
-    reference_sir_db: tuple = _opt([], "Published geometry SIR p5, p50, p95.", "dB", kind="list[float]")
-    reference_sinr_db: tuple = _opt([], "Published geometry SINR p5, p50, p95.", "dB", kind="list[float]")
-    reference_source: str = _opt("", "Where the reference values come from.")
+    reference_sir_db: tuple = option([], "Published geometry SIR p5, p50, p95.", "dB", kind="list[float]")
+    reference_sinr_db: tuple = option([], "Published geometry SINR p5, p50, p95.", "dB", kind="list[float]")
+    reference_source: str = option("", "Where the reference values come from.")
 
 
 SECTIONS: dict[str, type] = {
@@ -458,15 +435,16 @@ def _parse_datetime(text: str) -> _dt.datetime:
 
 
 def _items(meta) -> tuple:
-    c = meta["item_choices"]
-    return tuple(c()) if callable(c) else tuple(c)
+    return allowed_values(meta["item_choices"])
 
 
 def _describe(meta) -> str:
     """Human text of what a key allows."""
     kind = meta["kind"]
     if meta["choices"]:
-        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+        return "one of " + ", ".join(repr(c) for c in allowed_values(meta["choices"]))
+    if kind == "list[module]":
+        return "a list of dotted Python module names, e.g. ['my_schemes.fair']"
     if kind == "list[str]":
         return "a list of names from " + ", ".join(repr(c) for c in _items(meta))
     if kind == "datetime":
@@ -515,6 +493,13 @@ def _check_value(key: str, value: Any, meta) -> Any:
         if not ok:
             raise ConfigError(key, value, allowed)
         value = tuple(float(v) for v in value)
+    elif kind == "list[module]":
+        if not isinstance(value, list) or not all(isinstance(v, str) and all(p.isidentifier() for p in v.split("."))
+                                                  for v in value):
+            raise ConfigError(key, value, allowed)
+        if len(set(value)) != len(value):
+            raise ConfigError(key, value, "names without repeats")
+        value = tuple(value)
     elif kind == "list[str]":
         if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
             raise ConfigError(key, value, "a non-empty " + allowed.removeprefix("a "))
@@ -524,7 +509,7 @@ def _check_value(key: str, value: Any, meta) -> Any:
         if len(set(value)) != len(value):
             raise ConfigError(key, value, "names without repeats")
         value = tuple(value)
-    if meta["choices"] and value not in meta["choices"]:
+    if meta["choices"] and value not in allowed_values(meta["choices"]):
         raise ConfigError(key, value, allowed)
     if kind in ("int", "float"):
         lo, hi = meta["lo"], meta["hi"]
@@ -549,8 +534,6 @@ def _build_section(name: str, cls: type, base, raw: Any, prefix: str):
 
 
 def _scheme_options(raw: Any, current: dict, prefix: str) -> dict:
-    from .scheme import registry
-
     reg = registry()
     if not isinstance(raw, dict):
         raise ConfigError(f"{prefix}scheme_options", raw, "a table of [scheme_options.NAME] tables")
@@ -582,6 +565,11 @@ def _cross_checks(cfg: Config, prefix: str) -> None:
 
 def _resolve(raw: dict, base: Config | None, scenario: str, prefix: str) -> Config:
     cfg = base if base is not None else Config(scenario=scenario)
+    schemes_raw = raw.get("schemes")
+    if isinstance(schemes_raw, dict) and "modules" in schemes_raw:  # first: their schemes are checked below
+        key = f"{prefix}schemes.modules"
+        mods = _check_value(key, schemes_raw["modules"], SchemesSection.__dataclass_fields__["modules"].metadata)
+        import_scheme_modules(mods, key)
     updates = {}
     for name, sub in raw.items():
         if name == "scheme_options":
@@ -720,8 +708,6 @@ def config_markdown() -> str:
             d = getattr(sec, f.name)
             out.append(f"| `{f.name}` | {m['unit'] or '-'} | {_toml_repr(d)} | {_describe(m)} | {m['doc']} |")
         out.append("")
-    from .scheme import registry
-
     out += ["## [scheme_options.NAME]", "",
             "Options of the registered user-plane schemes (`[scheme_options.round_robin]`, ...); a scheme",
             "without options accepts no keys.", ""]

@@ -3,7 +3,7 @@ and the target and interfering satellite sets of a snapshot.
 
 Ground points are on the WGS 84 ellipsoid with the ellipsoid normal as local up.
 References: TR 38.811 section 6.6.2 (eq. 6.6-3, slant range on a spherical Earth);
-SPEC.md section 3 step 4 (target and interfering satellites).
+SYSTEM.md, method step 4 (target and interfering satellites).
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def delay_s(slant_m):
 
 @dataclass(frozen=True)
 class SatelliteSets:
-    """Target and interfering satellites of one snapshot (SPEC section 3 step 4)."""
+    """Target and interfering satellites of one snapshot (SYSTEM.md, method step 4)."""
 
     target: np.ndarray  # [target] satellite ids whose nadir lies in the target area
     interfering: np.ndarray  # [interfering] ids visible (elevation >= mask) from any target cell; includes target

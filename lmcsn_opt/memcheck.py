@@ -38,7 +38,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import ConfigError
+from .options import ConfigError
+from .scheme import registry
 
 GB = 1e9
 
@@ -57,8 +58,11 @@ BASE_REPORT = 134e6  # the report (matplotlib figures) in the process that simul
 BASE_REPORT_PARENT = 111e6  # the report in the CLI process of --workers > 1
 BASE_REPORT_CVXPY = 25e6  # cvxpy's share of the report process after formulation schemes ran in it
 
-FORMULATIONS = ("illumination_lp", "illumination_lp_maxmin", "illumination_lp_pf", "illumination_sca_pf",
-                "illumination_sca_pf_assoc", "illumination_milp", "power_maxmin", "bandwidth_pf")
+
+
+def uses_cvxpy(name: str) -> bool:
+    """The scheme builds cvxpy programs (its registry entry says so)."""
+    return registry()[name].uses_cvxpy
 
 # --- bytes per element, from the arrays the code allocates (their dtypes, how many are alive together);
 # each checked against tracemalloc on its stage alone (docs/PERFORMANCE.md, "Memory estimate") ----------
@@ -88,8 +92,6 @@ B_GROUP_RATE = 8  # evaluate.group_slot_rates: [frame slot, cell x point] f64
 B_SSB_PLAN = 24  # mobility._plan_sinr: [beam, cell] products (f64, transient) and masks
 B_EPH_KEPT = 48  # ephemeris: positions and along-track directions [snapshot, sat, 3] f64
 B_EPH_PEAK = 230  # propagation: about 20 [snapshot, sat] f64 temporaries plus the outputs (measured 229 for j2)
-B_CSR = 24  # power_maxmin: gain and received-SNR CSR (data f32 x 2, indices i32) and their parts
-B_DENSE_SCA = 28  # illumination_sca_pf: coupling rows f32 + f64 + the coupling copy [link, cell]
 B_CVXPY_CELL = 20e3  # a formulation's cvxpy program and its canonical form, per target cell (measured: 11.8 MB
 # for illumination_lp on 98 cells, 21.9 MB on 605)
 SCENE_PER_POINT = 200  # scene: positions, up vectors, lat/lon of sample points, H3 child ids
@@ -383,16 +385,13 @@ def chain_terms(cfg, k: Counts, up: list, cp: list) -> ChainTerms:
              Term(*K["points"], B_GROUP_RATE * F * k.n_cells * k.n_points, "group rates [slot, cell x point]"),
              Term(*K["ues"], (B_UE_UP_STEP + B_UE_UP_ACTIVE * k.active_share) * k.n_ues, "PF scheduler"),
              Term(*K["ues"], B_CHUNK_STEP * chunks, "queue update")]
+        entry = registry()[name]
+        opts = cfg.scheme_options.get(name) or entry.options()
         # candidate links per cell (illumination_sca_pf_assoc): c x the links, the program's variables and cones
-        c = min(getattr(cfg.scheme_options.get(name), "candidates", 2 if name.endswith("_assoc") else 1),
-                cfg.cells.candidate_satellites_per_cell)
-        if name in FORMULATIONS:
+        c = min(getattr(opts, "candidates", 1), cfg.cells.candidate_satellites_per_cell)
+        if entry.uses_cvxpy:
             s.append(Term(*K["cells"], B_CVXPY_CELL * c * k.n_cells, "cvxpy program"))
-        if name == "power_maxmin":
-            s.append(Term(*K["cells"], B_CSR * k.gain_entries + 8.0 * k.n_cells**2, "gain CSR, slot couplings"))
-        if name in ("illumination_sca_pf", "illumination_sca_pf_assoc"):
-            s.append(Term(*K["cells"], B_DENSE_SCA * (c * k.n_cells) ** 2 + 12 * k.n_margin_links * k.n_cells,
-                          "coupling rows [link, cell]"))
+        s += [Term(*K[scale], nbytes, label) for scale, nbytes, label in entry.memory_terms(cfg, opts, k)]
         steps.append(s)
     if cp:
         beams = 2 * k.n_bcells if "ssb_plan_nearest" in cp else 0
@@ -438,7 +437,7 @@ def estimate_study(study, names: list, schemes: list, workers: int = 1, n_snapsh
     cfgs = {s: study.scenario(s) for s in names}
     cnt = {s: counts(cfgs[s], n_of(s)) for s in names}
     keys = {s: _keys(cfgs[s], cnt[s]) for s in names}
-    cvx = BASE_CVXPY if any(x in FORMULATIONS for s in names for x in per[s]) else 0.0
+    cvx = BASE_CVXPY if any(uses_cvxpy(x) for s in names for x in per[s]) else 0.0
     fixed = keys[names[0]]["fixed"]
     groups: dict = {}  # scenarios sharing a physical layer share its snapshots (runner.run_local)
     for s in names:
@@ -487,7 +486,7 @@ def estimate_study(study, names: list, schemes: list, workers: int = 1, n_snapsh
             for i, units in enumerate(pipeline.split_units(study, g, schemes, n_procs)):
                 ups = [x for _, up, _ in units for x in up]
                 base = (BASE_UP_PROCESS if ups else BASE_CP_PROCESS) + (
-                    BASE_CVXPY if any(x in FORMULATIONS for x in ups) else 0.0)
+                    BASE_CVXPY if any(uses_cvxpy(x) for x in ups) else 0.0)
                 # a chain with user-plane schemes builds its own warm-up snapshots (runner.warm_up)
                 warm = any(up and traffic.warmup_snapshots(cfgs[s]) > 0 for s, up, _ in units)
                 d[f"{','.join(g)} chains {i}"] = _process(Term(*fixed, base, "base"),

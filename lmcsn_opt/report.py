@@ -26,7 +26,7 @@ KPI_LABELS = {
 }
 
 
-def _fmt(x, digits=4) -> str:
+def fmt_value(x, digits=4) -> str:
     if isinstance(x, str):
         return x
     if isinstance(x, (int, np.integer)):
@@ -91,8 +91,8 @@ def kpis_csv(rows: list[dict]) -> str:
     w.writerow(list(CSV_HEADER) + ["ci_low", "ci_high"] + gk)
     for r, (lo, hi) in zip(rows, seed_ci(rows)):
         g = r.get("grid") or {}
-        w.writerow([r["scenario"], r["scheme"], r["kpi"], r["unit"]] + [_fmt(r[k], 6) for k in ("p5", "p50", "p95", "mean")]
-                   + [r["n"], _fmt(lo, 6), _fmt(hi, 6)] + [g.get(k, "") for k in gk])
+        w.writerow([r["scenario"], r["scheme"], r["kpi"], r["unit"]] + [fmt_value(r[k], 6) for k in ("p5", "p50", "p95", "mean")]
+                   + [r["n"], fmt_value(lo, 6), fmt_value(hi, 6)] + [g.get(k, "") for k in gk])
     return buf.getvalue()
 
 
@@ -108,12 +108,12 @@ def kpis_markdown(rows: list[dict], extras: dict | None = None) -> str:
     for (scen, sch), rs in _blocks(rows).items():
         lines += [f"## {scen} / {sch}", "", "| KPI | unit | 5% | 50% | 95% | mean | n |", "|---|---|---|---|---|---|---|"]
         for r in rs:
-            lines.append(f"| {KPI_LABELS.get(r['kpi'], r['kpi'])} | {r['unit']} | {_fmt(r['p5'])} | {_fmt(r['p50'])} |"
-                         f" {_fmt(r['p95'])} | {_fmt(r['mean'])} | {r['n']} |")
+            lines.append(f"| {KPI_LABELS.get(r['kpi'], r['kpi'])} | {r['unit']} | {fmt_value(r['p5'])} | {fmt_value(r['p50'])} |"
+                         f" {fmt_value(r['p95'])} | {fmt_value(r['mean'])} | {r['n']} |")
         if extras and (scen, sch) in extras:
             for label, s in extras[(scen, sch)].items():
-                lines.append(f"| {label} | {s['unit']} | {_fmt(s['p5'])} | {_fmt(s['p50'])} | {_fmt(s['p95'])} |"
-                             f" {_fmt(s['mean'])} | {s['n']} |")
+                lines.append(f"| {label} | {s['unit']} | {fmt_value(s['p5'])} | {fmt_value(s['p50'])} | {fmt_value(s['p95'])} |"
+                             f" {fmt_value(s['mean'])} | {s['n']} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -362,7 +362,7 @@ def decisions_csv(rows: list[dict]) -> str:
         gap = (bd - ob) / abs(bd) if np.isfinite(ob) and np.isfinite(bd) and bd != 0 else np.nan
         r = {"rounds": 0, "stop": "", "decide_s": np.nan, "build_s": 0.0, "rounding_s": 0.0, "polish_s": 0.0, **r,
              "gap": gap}
-        w.writerow([_fmt(r[h], 6) if isinstance(r[h], float) else r[h] for h in DECISION_HEADER])
+        w.writerow([fmt_value(r[h], 6) if isinstance(r[h], float) else r[h] for h in DECISION_HEADER])
     return buf.getvalue()
 
 
@@ -378,7 +378,7 @@ def write_tables(out: Path, rows: list[dict], extras: dict | None = None, study:
 
 # --- figures ------------------------------------------------------------------
 
-def _plt():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -396,7 +396,7 @@ def cdf_points(x_sorted: np.ndarray, n_max: int = 4000):
     return x_sorted[idx], (idx + 1) / n
 
 
-def _save(fig, path: Path, dpi: int = 110, bbox_inches: str | None = "tight") -> None:
+def save_figure(fig, path: Path, dpi: int = 110, bbox_inches: str | None = "tight") -> None:
     """A figure as PNG, written atomically (complete or absent)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches=bbox_inches)
@@ -558,14 +558,14 @@ def _spread(vals) -> str:
     v = v[np.isfinite(v)]
     if not v.size:
         return "no cell with data"
-    return f"cells: min {_fmt(v.min(), 3)}, median {_fmt(float(np.median(v)), 3)}, max {_fmt(v.max(), 3)}"
+    return f"cells: min {fmt_value(v.min(), 3)}, median {fmt_value(float(np.median(v)), 3)}, max {fmt_value(v.max(), 3)}"
 
 
 def cell_map(path: Path, scene, polys, vals, title: str, cbar_label: str, ratio: bool) -> dict:
     """A map of one value per target cell: ``ratio`` values on a fixed [0, 1] colour scale, others on their
     own range; the spread of the values in the title; cells without a value grey; coastlines and borders
     when available (map_boundaries). Returns {"clim", "spread", "nan_cells", "boundaries"}."""
-    plt = _plt()
+    plt = pyplot()
     import matplotlib as mpl
     from matplotlib.collections import PolyCollection
 
@@ -585,7 +585,7 @@ def cell_map(path: Path, scene, polys, vals, title: str, cbar_label: str, ratio:
     nan_cells = int(np.sum(~np.isfinite(vals)))
     ax.set_title(f"{title}\n{spread}" + (f"; {nan_cells} without data (grey)" if nan_cells else ""), fontsize=10)
     fig.colorbar(pc, ax=ax, label=cbar_label)
-    _save(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
     return {"clim": tuple(float(c) for c in pc.get_clim()), "spread": spread, "nan_cells": nan_cells,
             "boundaries": src}
@@ -600,7 +600,7 @@ def write_study_figures(out: Path, curves, captions: dict | None = None) -> list
     """Figures across the scenarios of a run: CDF of access capacity per cell for every control-plane
     scheme and every UE density (scenario). curves: [(scenario, control-plane scheme, sorted samples)].
     ``captions``: filled with {file: {"kpi", "caption"}} (summary.html)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     for scen, name, x in curves:
         if x.size:
@@ -611,7 +611,7 @@ def write_study_figures(out: Path, curves, captions: dict | None = None) -> list
     ax.grid(True, alpha=0.3)
     ax.legend()
     fname = "figures/cdf_access_capacity.png"
-    _save(fig, out / fname)
+    save_figure(fig, out / fname)
     plt.close(fig)
     _note(captions, fname, "access_capacity", "Access capacity across the run: CDF over cells and snapshots of the"
           " UEs that complete random access (initial and handover) per service cell per snapshot, one curve per"
@@ -631,7 +631,7 @@ def sampled_cells(scene, n: int = 10) -> np.ndarray:
 def _zero_mass_cdf_figure(path: Path, curves, xlabel: str, title: str, legend_loc: str, **kw) -> dict:
     """One CDF figure (log_cdf_with_zero_mass: the effectively-zero values as a marked mass at the left
     end) written to ``path``; returns the zero shares per curve."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     shares = log_cdf_with_zero_mass(ax, curves, **kw)
     ax.set_xlabel(xlabel)
@@ -640,7 +640,7 @@ def _zero_mass_cdf_figure(path: Path, curves, xlabel: str, title: str, legend_lo
     ax.grid(True, which="both", alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc=legend_loc)
-    _save(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
     return shares
 
@@ -649,7 +649,7 @@ def write_figures(out: Path, result, captions: dict | None = None) -> list[str]:
     """CDF of per-UE experienced rate per scheme; maps of service availability and unmet capacity;
     required vs offered rate for 10 sampled cells (hotspots included); control-plane maps and CDFs.
     ``captions``: filled with {file: {"kpi": KPI id, "caption": text}} (summary.html)."""
-    plt = _plt()
+    plt = pyplot()
 
     scen = result.cfg.scenario
     n_snap = max([len(r.records) for r in result.runs] + [len(c.records) for c in result.cp_runs] + [0])
@@ -692,7 +692,7 @@ def write_figures(out: Path, result, captions: dict | None = None) -> list[str]:
         ax.grid(True, alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend()
-        _save(fig, out / fname)
+        save_figure(fig, out / fname)
         plt.close(fig)
         written.append(fname)
         _note(captions, fname, kpi_id, caption)
@@ -787,7 +787,7 @@ def write_figures(out: Path, result, captions: dict | None = None) -> list[str]:
         axes[1, 0].set_ylabel("Mbit/s")
         fig.suptitle(f"{scen} / {run.name}: required vs offered rate")
         fname = f"figures/required_vs_offered_{scen}_{run.name}.png"
-        _save(fig, out / fname)
+        save_figure(fig, out / fname)
         plt.close(fig)
         written.append(fname)
         _note(captions, fname, "unmet_capacity",
@@ -929,8 +929,8 @@ def summary_html(out: Path, rows: list[dict], extras: dict | None, figures: list
             items += list(extras[(scen, sch)].items())
         for label, r in items:
             parts.append("<tr>" + "".join(f"<td>{e(str(v))}</td>" for v in
-                                          (label, r["unit"], _fmt(r["p5"]), _fmt(r["p50"]), _fmt(r["p95"]),
-                                           _fmt(r["mean"]), r["n"])) + "</tr>")
+                                          (label, r["unit"], fmt_value(r["p5"]), fmt_value(r["p50"]), fmt_value(r["p95"]),
+                                           fmt_value(r["mean"]), r["n"])) + "</tr>")
         parts.append("</table>")
     order = list(dict.fromkeys([r["kpi"] for r in rows] + list(kpi.KPI_IDS) + list(kpi.CP_KPI_IDS)))
     groups: dict = {}

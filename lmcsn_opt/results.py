@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import kpi
-from .report import KPI_LABELS, _fmt, _plt, _save, t_interval
+from .report import KPI_LABELS, fmt_value, pyplot, save_figure, t_interval
 from .store import atomic_write_text
 
 # (statistic, label) per KPI; any other KPI: its p50
@@ -74,7 +74,7 @@ def _cell(v) -> str:
     m, lo, hi = v[:3]
     if not np.isfinite(m):
         return "nan"
-    return f"{_fmt(m)} [{_fmt(lo)}, {_fmt(hi)}]" if np.isfinite(lo) else _fmt(m)
+    return f"{fmt_value(m)} [{fmt_value(lo)}, {fmt_value(hi)}]" if np.isfinite(lo) else fmt_value(m)
 
 
 def wall_note(manifest: dict) -> str:
@@ -122,9 +122,9 @@ def results_markdown(rows: list[dict], solve_rows: list[dict], command: str, fig
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in st:
             lines.append(f"| {r['scenario']} | {r['scheme']} | {r['solver']} | {r['solves']} | {r['statuses']} |"
-                         f" {_fmt(r['objective'])} | {_fmt(r['bound'])} | {_fmt(r['gap_p50'])} | {_fmt(r['gap_max'])} |"
-                         f" {_fmt(r['decide_s'])} | {_fmt(r['build_s'])} | {_fmt(r['compile_s'])} | {_fmt(r['solve_s'])} |"
-                         f" {_fmt(r['rounding_s'])} | {_fmt(r['polish_s'])} | {_fmt(r['rounds'])} |")
+                         f" {fmt_value(r['objective'])} | {fmt_value(r['bound'])} | {fmt_value(r['gap_p50'])} | {fmt_value(r['gap_max'])} |"
+                         f" {fmt_value(r['decide_s'])} | {fmt_value(r['build_s'])} | {fmt_value(r['compile_s'])} | {fmt_value(r['solve_s'])} |"
+                         f" {fmt_value(r['rounding_s'])} | {fmt_value(r['polish_s'])} | {fmt_value(r['rounds'])} |")
         lines.append("")
     if figure:
         lines += ["## Trade-off", "", f"![area traffic capacity against 5th-percentile user rate]({figure})", "",
@@ -138,7 +138,7 @@ def results_figure(path: Path, rows: list[dict]) -> dict:
     with their intervals across seeds. A scheme keeps one marker and colour in every panel (scenarios may
     list different schemes), and the legend names every scheme of the figure. Returns {scheme: (marker,
     colour)}."""
-    plt = _plt()
+    plt = pyplot()
     agg = across_seeds(rows)
     bases = list(dict.fromkeys(k[0] for k in agg))
     every = list(dict.fromkeys(k[1] for k in agg if k[2] == "area_traffic_capacity"))
@@ -163,7 +163,7 @@ def results_figure(path: Path, rows: list[dict]) -> dict:
     fig.legend([handles[s] for s in order], order, fontsize=7, loc="lower center", ncol=min(len(order), 6),
                frameon=False)
     fig.tight_layout(rect=(0, 0.06 * -(-len(order) // 6), 1, 1))
-    _save(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
     return {s: style[s] for s in order}
 
@@ -378,7 +378,7 @@ class RunTables:
         user-plane scheme, mobility.CpRecord for a control-plane one); ConfigError naming the first
         missing or corrupt one."""
         from . import mobility, store
-        from .config import ConfigError
+        from .options import ConfigError
 
         if cls is None:
             cls = mobility.CpRecord if scheme in self.control_plane_schemes(scenario) else kpi.SnapshotRecord

@@ -540,7 +540,7 @@ one more loss fails the run with distributed.KilledWorker (a chain that kills ev
 on, e.g. out of memory). An external scheduler uses its own setting."""
 
 
-def _dask_connect(scheduler: str, timeout_s: float):
+def dask_connect(scheduler: str, timeout_s: float):
     """A Client of the Dask scheduler at ``scheduler``, or ConfigError naming --scheduler after about
     ``timeout_s``. Client(timeout=) bounds the TCP connect but not distributed's handshake, which waits
     for ever on a port that accepts and stays silent (a tunnel or proxy with nothing behind it), so a
@@ -553,7 +553,7 @@ def _dask_connect(scheduler: str, timeout_s: float):
     from distributed.comm import connect
     from distributed.security import Security
 
-    from .config import ConfigError
+    from .options import ConfigError
 
     async def probe():
         args = Security().get_connection_args("client")  # tls settings from the dask config, as Client's
@@ -669,7 +669,7 @@ def run_dask(study_path: str, scenarios: list, scheme_names: list, n_snapshots: 
         raise ConfigError("--connect-timeout", connect_timeout_s, "a finite number of seconds > 0")
     study = load_study(study_path)
     if scheduler:
-        with _dask_connect(scheduler, float(connect_timeout_s)) as client:
+        with dask_connect(scheduler, float(connect_timeout_s)) as client:
             return dask_gather(client, study, study_path, scenarios, scheme_names, n_snapshots, out_dir, resume,
                                checkpoint_every, quiet, sum(client.nthreads().values()))
     with dask_local_client(workers) as client:

@@ -24,7 +24,7 @@ import scipy.sparse as sp
 
 from . import cells as cellmod
 from . import channel, geometry, seeds
-from .config import ConfigError
+from .options import ConfigError
 from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines
 from .constants import db_to_lin
 

@@ -3,7 +3,7 @@ the oracle that hopping.cyclic_frame (kernels.cyclic_slots) is held against bit 
 
 import numpy as np
 
-from lmcsn_opt.baselines.hopping import _neighbours, aim_colours, avoids
+from lmcsn_opt.baselines.hopping import neighbours, aim_colours, avoids
 
 
 def cyclic_frame_reference(snap, links: np.ndarray, n_slots: int, avoidance: str, offset: int = 0,
@@ -28,7 +28,7 @@ def cyclic_frame_reference(snap, links: np.ndarray, n_slots: int, avoidance: str
     flat = [order[bounds[q]:bounds[q + 1]].tolist() for q in range(sats.size)]
     nxt = [[0, 0, 0] for _ in range(sats.size)]  # next position in each class queue
     head = [0] * sats.size  # next position in the flat queue (avoidance "none")
-    nb = _neighbours(snap)
+    nb = neighbours(snap)
     n_aim = snap.scene.n_cells + snap.scene.margin_cells.size
     owner = [-1] * n_aim  # satellite lighting each cell in the current slot
     used_all = np.array([np.bincount(snap.link_row[a], minlength=snap.sat_interf.size) for a in alpha])

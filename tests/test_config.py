@@ -1,6 +1,6 @@
 """Tests of the study configuration (lmcsn_opt/config.py): every bad-input path raises ConfigError
 naming the exact key, the bad value and what is allowed; defaults, scenario merging, derived
-properties, the reference study studies/paper.toml (SPEC section 4) and docs/CONFIG.md."""
+properties, the reference study studies/paper.toml (SYSTEM.md, reference study) and docs/CONFIG.md."""
 
 from __future__ import annotations
 
@@ -96,13 +96,13 @@ BAD = [
     ("bad-choice-attachment", '[access]\nattachment = "sinr"\n', "access.attachment", "'sinr'", ("one of 'rsrp'",)),
     # --- list keys
     ("list-unknown-item", '[schemes]\nuser_plane = ["round_robin", "foo"]\n', "schemes.user_plane", "'foo'",
-     ("a list of names from 'round_robin', 'greedy'",)),
+     ("a list of names from 'greedy', 'round_robin'",)),
     ("list-repeated", '[schemes]\nuser_plane = ["greedy", "greedy"]\n', "schemes.user_plane",
      "['greedy', 'greedy']", ("names without repeats",)),
     ("list-empty", "[schemes]\nuser_plane = []\n", "schemes.user_plane", "[]",
-     ("non-empty", "list of names from 'round_robin', 'greedy'")),
+     ("non-empty", "list of names from 'greedy', 'round_robin'")),
     ("list-not-a-list", '[schemes]\nuser_plane = "round_robin"\n', "schemes.user_plane", "'round_robin'",
-     ("non-empty", "list of names from 'round_robin', 'greedy'")),
+     ("non-empty", "list of names from 'greedy', 'round_robin'")),
     ("list-non-str-item", "[schemes]\ncontrol_plane = [1]\n", "schemes.control_plane", "[1]",
      ("list of names from 'nearest', 'ssb_plan_nearest'",)),
     ("list-unknown-item-cp", '[schemes]\ncontrol_plane = ["nearest", "random"]\n', "schemes.control_plane",
@@ -335,7 +335,7 @@ def test_study_sha256_tracks_the_text():
 
 
 def test_paper_study_matches_reference_table():
-    """studies/paper.toml holds every value of the reference table (SPEC.md section 4)."""
+    """studies/paper.toml holds every value of the reference table (SYSTEM.md, reference study)."""
     study = load_study(PAPER)
     assert set(study.scenarios) == {"ue100", "ue300"}  # SPEC 4: 100 or 300 UEs per non-hotspot cell
     for name, ue_per_cell in (("ue100", 100), ("ue300", 300)):

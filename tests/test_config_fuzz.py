@@ -31,6 +31,7 @@ from hypothesis.control import currently_in_test_context
 from hypothesis import strategies as st
 
 from lmcsn_opt.config import SECTIONS, Config, ConfigError, Study, load_study, parse_study
+from lmcsn_opt.options import allowed_values
 from lmcsn_opt.scheme import registry
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -144,7 +145,7 @@ def _toml_or_none(text: str):
 
 def _assert_value_ok(key: str, v, meta) -> None:
     """A stored value satisfies its declaration (type, range, choices)."""
-    kind, lo, hi, choices = meta["kind"], meta["lo"], meta["hi"], meta["choices"]
+    kind, lo, hi, choices = meta["kind"], meta["lo"], meta["hi"], allowed_values(meta["choices"])
     if kind == "int":
         assert type(v) is int and -INT64 <= v < INT64, (key, v)
     elif kind == "float":
@@ -157,9 +158,10 @@ def _assert_value_ok(key: str, v, meta) -> None:
         assert type(v) is bool, (key, v)
     elif kind == "list[str]":
         assert type(v) is tuple and v and len(set(v)) == len(v), (key, v)
-        items = meta["item_choices"]
-        items = tuple(items() if callable(items) else items)
+        items = allowed_values(meta["item_choices"])
         assert all(type(x) is str and x in items for x in v), (key, v)
+    elif kind == "list[module]":
+        assert type(v) is tuple and len(set(v)) == len(v) and all(type(x) is str for x in v), (key, v)
     elif kind == "list[float]":
         assert type(v) is tuple and len(v) in (0, 3) and all(type(x) is float and math.isfinite(x) for x in v)
     if choices:
@@ -276,7 +278,7 @@ RAW = st.one_of(
 
 def valid_for(meta):
     """Values near and inside the declared range of a key (some of them valid)."""
-    kind, lo, hi, choices = meta["kind"], meta["lo"], meta["hi"], meta["choices"]
+    kind, lo, hi, choices = meta["kind"], meta["lo"], meta["hi"], allowed_values(meta["choices"])
     if choices:
         return st.sampled_from(list(choices))
     if kind in ("int", "float"):
@@ -293,17 +295,18 @@ def valid_for(meta):
                                           "2025-06-01T00:00:00"]),
                          st.datetimes(dt.datetime(2, 1, 1), dt.datetime(9998, 1, 1)).map(lambda d: d.isoformat()))
     if kind == "list[str]":
-        items = meta["item_choices"]
-        items = list(items() if callable(items) else items)
+        items = list(allowed_values(meta["item_choices"]))
         return st.lists(st.sampled_from(items), min_size=1, max_size=len(items), unique=True)
     if kind == "list[float]":
         return st.one_of(st.just([]), st.lists(st.floats(-200, 200), min_size=3, max_size=3))
+    if kind == "list[module]":  # importable modules (registering no scheme: harmless)
+        return st.lists(st.sampled_from(["json", "math", "lmcsn_opt.baselines.greedy"]), max_size=3, unique=True)
     return SHORT_TEXT
 
 
 def invalid_for(meta):
     """Values a key must reject (wrong type, out of range, not a choice, bad shape)."""
-    kind, lo, hi, choices = meta["kind"], meta["lo"], meta["hi"], meta["choices"]
+    kind, lo, hi, choices = meta["kind"], meta["lo"], meta["hi"], allowed_values(meta["choices"])
     not_number = st.one_of(st.booleans(), NAMES_TEXT, TIMES, st.lists(SCALARS, max_size=3),
                            st.dictionaries(NAMES_TEXT, SCALARS, max_size=2))
     if kind == "int":
@@ -341,12 +344,15 @@ def invalid_for(meta):
             "0001-01-01T00:00:00+01:00", "9999-12-31T23:59:59-01:00", "0001-01-01T00:30:00+05:00",
             "2025-01-01T00:00:00+24:00", "nan"]))
     if kind == "list[str]":
-        items = meta["item_choices"]
-        items = list(items() if callable(items) else items)
+        items = list(allowed_values(meta["item_choices"]))
         return st.one_of(st.just([]), NAMES_TEXT, INTS, st.just({}), st.lists(INTS, min_size=1, max_size=2),
                          st.lists(st.sampled_from(items), min_size=1, max_size=2).map(lambda v: v + v[:1]),
                          st.lists(st.sampled_from(items), max_size=2).map(lambda v: v + ["no_such_scheme"]),
                          st.lists(st.lists(st.sampled_from(items), max_size=1), min_size=1, max_size=2))
+    if kind == "list[module]":
+        return st.one_of(NAMES_TEXT, INTS, st.just({}), st.just(["json", "json"]), st.just(["no_such_module_x"]),
+                         st.lists(st.sampled_from(["a b", "1x", "x..y", ""]), min_size=1, max_size=2),
+                         st.lists(INTS, min_size=1, max_size=2))
     if kind == "list[float]":
         nums = st.floats(-200, 200)
         return st.one_of(st.lists(nums, min_size=1, max_size=2), st.lists(nums, min_size=4, max_size=5),

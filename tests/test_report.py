@@ -38,7 +38,7 @@ def run_dir(tmp_path_factory):
 # --- figures ---------------------------------------------------------------------------------------
 
 def test_rate_cdf_puts_effectively_zero_rates_at_the_left_end_with_their_share():
-    plt = report._plt()
+    plt = report.pyplot()
     rng = np.random.default_rng(1)
     x = np.concatenate([np.full(30, 1e-15), np.zeros(10), rng.lognormal(0.0, 1.0, 960)])  # 4 % below 1 bit/s
     fig, ax = plt.subplots()

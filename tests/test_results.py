@@ -81,7 +81,7 @@ def test_figure_keeps_each_scheme_one_style_and_names_every_scheme(tmp_path, mon
     rows = full + [hot(r) for r in full if r["scheme"] == "illumination_sca_pf"]  # first in its panel
     rows += [hot(r, "bandwidth_pf") for r in full if r["scheme"] == "round_robin"]
     drawn = {}
-    save = results._save
+    save = results.save_figure
 
     def spy(fig, path):  # what the figure holds when it is written
         drawn["legend"] = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
@@ -89,7 +89,7 @@ def test_figure_keeps_each_scheme_one_style_and_names_every_scheme(tmp_path, mon
                            for ax in fig.axes]
         save(fig, path)
 
-    monkeypatch.setattr(results, "_save", spy)
+    monkeypatch.setattr(results, "save_figure", spy)
     style = results.results_figure(tmp_path / "f.png", rows)
     assert (tmp_path / "f.png").stat().st_size > 5_000
     assert sorted(drawn["legend"]) == sorted(style) == ["bandwidth_pf", "illumination_sca_pf", "round_robin"]

@@ -9,20 +9,15 @@ import sys
 from pathlib import Path
 
 from lmcsn_opt import config, runner
+from toys import small_paper_study
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _study(tmp_path) -> Path:
     """studies/paper.toml over a 4 x 4 deg box (about 100 cells); ue300 adds greedy to the study's round_robin."""
-    text = (ROOT / "studies" / "paper.toml").read_text()
-    for old, new in (("lat_min_deg = 25.0", "lat_min_deg = 31.0"), ("lat_max_deg = 45.0", "lat_max_deg = 35.0"),
-                     ("lon_min_deg = 90.0", "lon_min_deg = 98.0"), ("lon_max_deg = 110.0", "lon_max_deg = 102.0")):
-        assert old in text
-        text = text.replace(old, new)
-    p = tmp_path / "own_schemes.toml"
-    p.write_text(text + '\n[scenarios.ue300.schemes]\nuser_plane = ["round_robin", "greedy"]\n')
-    return p
+    return small_paper_study(tmp_path / "own_schemes.toml",
+                             '\n[scenarios.ue300.schemes]\nuser_plane = ["round_robin", "greedy"]\n')
 
 
 def _cli(*args):

@@ -219,7 +219,7 @@ def test_same_table_with_1_and_2_workers_and_after_resume(tmp_path):
 
 
 def test_a_study_shorter_than_the_pattern_period_gets_a_note(capsys):
-    from lmcsn_opt import cli, orbits
+    from lmcsn_opt import orbits, study_run
 
     study = config.load_study(ROOT / "studies" / "paper.toml")
     cfg = study.scenario("ue100")
@@ -227,19 +227,19 @@ def test_a_study_shorter_than_the_pattern_period_gets_a_note(capsys):
     a = cfg.constellation.altitude_km * 1e3 + 6_378_137.0
     assert period == pytest.approx(2 * np.pi * np.sqrt(a**3 / 3.986004418e14) / 30, rel=1e-12)
     assert 189 < period < 191  # 5,690 s / 30 satellites per plane
-    cli._note_short_study(study, ["ue100", "ue300"], {"ue100": 18, "ue300": 19}, quiet=False)
+    study_run.note_short_study(study, ["ue100", "ue300"], {"ue100": 18, "ue300": 19}, quiet=False)
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "scenario ue100: 18 snapshots (180 s)" in err and "--snapshots 19" in err
     assert "time.drops = 3 spreads the 18 snapshots" in err  # 18 // 6 warm-up snapshots
-    cli._note_short_study(study, ["ue100"], {"ue100": 1}, quiet=False)  # one snapshot: no drops to suggest
+    study_run.note_short_study(study, ["ue100"], {"ue100": 1}, quiet=False)  # one snapshot: no drops to suggest
     err = capsys.readouterr().err
     assert "1 snapshots (10 s)" in err and "time.drops" not in err
-    cli._note_short_study(study, ["ue100"], {"ue100": 19}, quiet=False)
+    study_run.note_short_study(study, ["ue100"], {"ue100": 19}, quiet=False)
     # no note when drops spread the snapshots over the period
     spread = config.parse_study((ROOT / "studies" / "paper.toml").read_text().replace(
         "n_snapshots = 600", "n_snapshots = 600\ndrops = 4"))
-    cli._note_short_study(spread, ["ue100"], {"ue100": 12}, quiet=False)
-    cli._note_short_study(study, ["ue100"], {"ue100": 12}, quiet=True)
+    study_run.note_short_study(spread, ["ue100"], {"ue100": 12}, quiet=False)
+    study_run.note_short_study(study, ["ue100"], {"ue100": 12}, quiet=True)
     assert capsys.readouterr().err == ""
 
 

@@ -38,3 +38,17 @@ def random_links(rng, n_cells: int, n_sats: int, per_cell: int, by_satellite: bo
         srt = np.lexsort((cells, rows))
         rows, cells = rows[srt], cells[srt]
     return rows, cells
+
+
+def small_paper_study(path, extra: str = ""):
+    """studies/paper.toml over a 4 x 4 deg box (about 100 service cells), written to ``path`` with ``extra``
+    TOML appended; returns ``path``."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "studies" / "paper.toml").read_text()
+    for old, new in (("lat_min_deg = 25.0", "lat_min_deg = 31.0"), ("lat_max_deg = 45.0", "lat_max_deg = 35.0"),
+                     ("lon_min_deg = 90.0", "lon_min_deg = 98.0"), ("lon_max_deg = 110.0", "lon_max_deg = 102.0")):
+        assert old in text
+        text = text.replace(old, new)
+    path.write_text(text + extra)
+    return path

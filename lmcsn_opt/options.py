@@ -1,0 +1,63 @@
+"""Declaring study keys: ``option`` (one validated dataclass field) and ``ConfigError`` (a bad value).
+
+The lowest layer of the study's configuration: the study sections (config.py) and every scheme's options
+dataclass declare their keys with ``option``, and config.py validates a study against these declarations
+and writes docs/CONFIG.md from them. A scheme's options, for example::
+
+    @dataclass(frozen=True)
+    class MyOptions:
+        slots: int = option(4, "Slots of the frame.", lo=1, hi=64)
+        solver: str = option("clarabel", "Conic solver.", choices=("clarabel", "scs"))
+
+``choices`` and ``item_choices`` may be a callable returning the allowed values, evaluated when a study is
+checked (so a list of scheme names can follow the registry).
+"""
+
+from __future__ import annotations
+
+from dataclasses import field
+from typing import Any, Callable, Iterable
+
+__all__ = ["ConfigError", "allowed_values", "option", "show_value"]
+
+
+def show_value(value: Any) -> str:
+    """repr of a bad value; an integer beyond 64 bits as its size (its repr may fail: int max str digits)."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"<{value.bit_length()}-bit integer>"
+    return repr(value)
+
+
+class ConfigError(ValueError):
+    """A bad study: names the key, the offending value and what is allowed."""
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"{key} = {show_value(value)}: {allowed}")
+
+
+def allowed_values(choices: Iterable | Callable[[], Iterable] | None) -> tuple:
+    """The values a declaration's ``choices`` or ``item_choices`` allow now (a callable is called; None: ())."""
+    return tuple(choices() if callable(choices) else (choices or ()))
+
+
+def option(default: Any, doc: str, unit: str = "", lo: float | None = None, hi: float | None = None,
+           lo_open: bool = False, choices: Iterable | Callable[[], Iterable] | None = None, kind: str | None = None,
+           item_choices: Iterable | Callable[[], Iterable] | None = None):
+    """Declare one study key: a dataclass field with its validation and documentation.
+
+    default: the value when the study does not set the key (a list or tuple default becomes a tuple).
+    doc: one or two sentences for docs/CONFIG.md (what the key means, its source).
+    unit: shown in CONFIG.md ("deg", "km", "dB", ...); the key's name carries it too.
+    lo, hi: inclusive bounds of a number (lo_open: lo itself excluded).
+    choices: the allowed values of a string key (or a callable returning them).
+    kind: "int", "float", "str", "bool", "tuple", ... (default: the type of ``default``; float for None).
+    item_choices: the allowed items of a list key (or a callable returning them).
+    """
+    if kind is None:
+        kind = type(default).__name__ if default is not None else "float"
+    meta = dict(doc=doc, unit=unit, lo=lo, hi=hi, lo_open=lo_open, choices=choices, kind=kind,
+                item_choices=item_choices)
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda d=tuple(default): d, metadata=meta)
+    return field(default=default, metadata=meta)

@@ -1,0 +1,282 @@
+"""Running a study into a run directory: the one code path behind `lmcsn run` and ``lmcsn_opt.run_study``.
+
+``run_study`` checks everything before anything is written (scenarios, schemes, snapshot counts, workers,
+the memory estimate, the run directory), writes the manifest ("complete": false until the report is
+written), simulates through the local executor (runner.run_local: one process or the process pipeline)
+or Dask (runner.run_dask), regenerates the tables, figures and optional results page (report.regenerate),
+and marks the manifest complete. Errors are ConfigErrors whose key is the `lmcsn run` option.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__, memcheck, orbits, report, runner, snapshot, store, traffic
+from ._memory import return_freed_memory
+from .config import Study, load_study
+from .formulations.common import verbose_solvers
+from .options import ConfigError
+from .runner import all_schemes
+from .scheme import scheme_names
+
+__all__ = ["Interrupted", "check_snapshots", "default_snapshots", "note_short_study", "prepare_run_dir",
+           "run_study", "user_plane_schemes"]
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM during a run: every child process has been stopped; exit 128 + signal number."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        self.signum, self.name, self.hint = signum, signal.Signals(signum).name, ""
+        super().__init__(self.name)
+
+
+
+def note_short_study(study, names, n: dict, quiet: bool) -> None:
+    """A study shorter than one period of the constellation's pattern over the area samples only part of its
+    geometry: geometry-driven KPIs (unmet capacity, service availability) then depend on its length, unless
+    time.drops spreads its snapshots over the period. One note on stderr (docs/MODEL.md, "Stationarity")."""
+    short = []
+    for name in names:
+        cfg = study.scenario(name)
+        period = orbits.pattern_period_s(cfg)
+        if n[name] * cfg.time.snapshot_s < period and cfg.time.drops == 1:
+            # drops suggested: no more warm-up snapshots than measured ones (docs/MODEL.md, "Drops")
+            drops = min(n[name], max(2, n[name] // max(traffic.warmup_snapshots(cfg), 1)))
+            short.append((name, n[name], n[name] * cfg.time.snapshot_s, period, int(np.ceil(period / cfg.time.snapshot_s)),
+                          drops))
+    if short and not quiet:
+        name, k, dur, period, need, drops = short[0]
+        more = f" (and {len(short) - 1} more scenarios)" if len(short) > 1 else ""
+        print(f"lmcsn: note: scenario {name}{more}: {k} snapshots ({dur:g} s) cover less than one period of the"
+              f" constellation's pattern over the area ({period:.0f} s = orbital period / satellites per plane);"
+              f" geometry-driven KPIs such as unmet capacity sample part of it (--snapshots {need} or more covers"
+              f" one{f'; time.drops = {drops} spreads the {k} snapshots over it' if k >= 2 else ''})", file=sys.stderr)
+
+
+
+def default_snapshots(cfg, most: int) -> int:
+    """A command's default snapshot count: at most ``most``, at least one per drop (time.drops)."""
+    return max(cfg.time.drops, min(most, cfg.time.n_snapshots))
+
+
+def check_snapshots(arg, cfg) -> int:
+    """The snapshot count asked for (None: time.n_snapshots), checked: 1 .. time.n_snapshots, >= time.drops."""
+    n = cfg.time.n_snapshots if arg is None else arg
+    if not 1 <= n <= cfg.time.n_snapshots:
+        raise ConfigError("--snapshots", n, f"an integer from 1 to time.n_snapshots ({cfg.time.n_snapshots})")
+    if n < cfg.time.drops:
+        raise ConfigError("--snapshots", n, f"an integer from time.drops ({cfg.time.drops}) to time.n_snapshots"
+                          f" ({cfg.time.n_snapshots})")
+    return n
+
+
+def prepare_run_dir(out: Path, study: Study, names: list, schemes, n: dict, resume: bool = False,
+                    overwrite: bool = False) -> dict | None:
+    """Check the run directory before anything is written (ConfigError otherwise) and create it: a new or
+    empty directory, a run of the same study (resumed with --resume, replaced without), or anything with
+    --overwrite. Returns the manifest of the run found there, if any."""
+    if overwrite and resume:
+        raise ConfigError("--overwrite", True, "not together with --resume (resume keeps a run; overwrite replaces it)")
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", str(out), "a directory (this path is an existing file)")
+    old = None
+    mpath = out / "manifest.json"
+    if mpath.exists():
+        try:
+            old = json.loads(mpath.read_text())
+        except (OSError, ValueError):
+            old = {}
+    if resume:
+        if old is None:
+            raise ConfigError("--resume", str(out), "a run directory with a manifest.json (start the run without --resume)")
+        if not old:
+            raise ConfigError("--resume", str(out), "a run directory with a readable manifest.json")
+        if old.get("study_sha256") != study.sha256:
+            raise ConfigError("--resume", str(out), "a run of the same study: the study file changed since the run began")
+        same = (old.get("schemes") == all_schemes(schemes) and old.get("schemes_by_scenario") == (
+            schemes if isinstance(schemes, dict) else None))
+        if not same or old.get("scenarios") != names or old.get("snapshots_requested") != n:
+            raise ConfigError("--resume", str(out), f"the same scenarios, schemes and snapshots as the run "
+                              f"({old.get('scenarios')}, {old.get('schemes_by_scenario') or old.get('schemes')},"
+                              f" {old.get('snapshots_requested')})")
+    elif not overwrite and out.is_dir():
+        if old is None and any(out.iterdir()):
+            raise ConfigError("--out", str(out), "a new or empty directory, or a run directory of this study (it holds"
+                              " other files and no manifest.json; --overwrite replaces its contents)")
+        if old is not None and old.get("study_sha256") != study.sha256:
+            what = f"study {old.get('study_file')!r}" if old.get("study_file") else "another study"
+            raise ConfigError("--out", str(out), f"a new directory or a run of this study (it holds a run of {what};"
+                              " --overwrite replaces it)")
+    if overwrite and out.is_dir() and (old is None or old.get("study_sha256") != study.sha256):
+        for child in out.iterdir():  # another study's run (or other files), replaced as asked
+            shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".lmcsn-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError("--out", str(out), f"a writable directory ({exc.strerror})") from None
+    return old if old else None
+
+
+def user_plane_schemes(study: Study, names: list, schemes) -> list | dict:
+    """The user-plane schemes of a run: ``schemes`` (a list, or a comma-separated string as `--schemes`) run in
+    every scenario, or None for each scenario's own schemes.user_plane ({scenario: list} when they differ)."""
+    if schemes is None:
+        return runner.study_schemes(study, names)
+    text = schemes if isinstance(schemes, str) else ",".join(schemes)
+    out = [x.strip() for x in text.split(",") if x.strip()]
+    known = scheme_names()
+    for x in out:
+        if x not in known:
+            raise ConfigError("--schemes", x, "a comma-separated list of " + ", ".join(known))
+    if not out or len(set(out)) != len(out):
+        raise ConfigError("--schemes", text, "a non-empty comma-separated list without repeats")
+    return out
+
+
+def run_study(study: Study | str | Path, scenario: str | list | None = None, schemes: list | str | None = None,
+              snapshots: int | None = None, out: str | Path | None = None, workers: int | None = 1,
+              backend: str = "processes", resume: bool = False, overwrite: bool = False, results: str | None = None,
+              checkpoint_every: int = 10, max_memory_gb: float | None = None, scheduler: str | None = None,
+              connect_timeout_s: float = 10.0, verbose: bool = False, quiet: bool = True,
+              command: str | None = None, open_tables: bool = True):
+    """Run a study into a run directory and return its tables (results.open_run), as `lmcsn run` does.
+
+    study: a study file, or a Study loaded from one (load_study); the run keeps a copy as OUT/study.toml.
+    scenario: one scenario name (or a swept base: its grid points), a list of names, or None for all.
+    schemes: user-plane schemes for every scenario (a list or "a,b"), or None for each scenario's own.
+    snapshots: per scenario (None: `lmcsn run`'s default, at most 30 and at least time.drops).
+    out: the run directory (None: runs/STUDY_NAME); resume keeps its valid records, overwrite replaces
+        another study's run there.
+    workers: processes (None: every core); backend "processes" (local; pipeline when workers > 1) or
+        "dask" (a LocalCluster of ``workers`` or the cluster at ``scheduler``).
+    results: also write the results page (docs/RESULTS.md style) to this path.
+    command: the command line the results page quotes (default: the equivalent `lmcsn run`).
+    open_tables: return open_run(OUT) (needs pandas: lmcsn-opt[results]); False returns the run's Path.
+
+    Raises ConfigError (key: the `lmcsn run` option) for bad input before anything is written.
+    """
+    if open_tables:
+        from .results import check_extras
+
+        check_extras("csv")  # pandas for the returned tables: say so before the run, not after it
+    study_path = Path(study.path if isinstance(study, Study) else study)
+    loaded = load_study(study_path)
+    if isinstance(study, Study) and study.sha256 != loaded.sha256:
+        raise ConfigError("study", str(study_path), "a Study loaded from this file (the file changed since)")
+    study = loaded
+    if scenario is None:
+        names = list(study.scenarios)
+    elif isinstance(scenario, str):
+        names = study.select(scenario)
+    else:
+        names = [x for s in scenario for x in study.select(s)]
+    first = study.scenario(names[0])
+    schemes = user_plane_schemes(study, names, schemes)
+    n = {name: check_snapshots(snapshots if snapshots is not None else default_snapshots(study.scenario(name), 30),
+                               study.scenario(name)) for name in names}
+    workers = (os.cpu_count() or 1) if workers is None else workers
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError("--workers", workers, "an integer >= 1")
+    if backend not in ("processes", "dask"):
+        raise ConfigError("--backend", backend, "processes or dask")
+    if backend == "dask":
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise ConfigError("--backend", "dask", "an installed Dask: pip install 'lmcsn-opt[dask]'") from None
+    elif scheduler is not None:
+        raise ConfigError("--scheduler", scheduler, "only with --backend dask")
+    if checkpoint_every < 1:
+        raise ConfigError("--checkpoint-every", checkpoint_every, "an integer >= 1")
+    if not 0 < connect_timeout_s < float("inf"):
+        raise ConfigError("--connect-timeout", connect_timeout_s, "a finite number of seconds > 0")
+    if max_memory_gb is not None and not max_memory_gb > 0:
+        raise ConfigError("--max-memory-gb", max_memory_gb, "a number of GB > 0")
+    for name in names:  # before any process starts or anything is written: cells exist, hotspots fit
+        snapshot.target_cells(study.scenario(name))
+    note_short_study(study, names, n, quiet)
+    if not (backend == "dask" and scheduler):  # an external cluster's workers use their own memory
+        memcheck.check(study, names, schemes, workers, max_memory_gb=max_memory_gb, n_snapshots=n, backend=backend)
+    if backend == "dask" and scheduler:  # an unreachable scheduler: one line, before the run directory
+        runner.dask_connect(scheduler, connect_timeout_s).close()
+    out = Path(out if out else Path("runs") / first.study.name)
+    if command is None:
+        command = " ".join(["lmcsn", "run", str(study_path)] + (["--scenario", ",".join(names)] if scenario else [])
+                           + (["--snapshots", str(snapshots)] if snapshots is not None else []) + ["--out", str(out)])
+    old = prepare_run_dir(out, study, names, schemes, n, resume=resume, overwrite=overwrite)
+    out = out.resolve()  # workers (a Dask cluster too) may run elsewhere than the caller's directory
+    study_copy = out / "study.toml"
+    if not resume:
+        if old is not None:
+            print(f"lmcsn: note: {out} holds {'a complete' if old.get('complete') else 'an incomplete'} run of this"
+                  f" study ({', '.join(old.get('scenarios', []))}); starting afresh (--resume keeps its valid"
+                  " records)", file=sys.stderr)
+        store.write_manifest(out, {"study_sha256": study.sha256, "complete": False})  # before deleting anything
+        for sub in ("records", "state", "figures", "export"):
+            if (out / sub).is_dir():
+                shutil.rmtree(out / sub)  # a fresh run: nothing of an earlier run may be read as data
+        (out / "run.log").unlink(missing_ok=True)
+    else:
+        for tmp in out.rglob(".*.tmp"):  # a write cut short by a signal or a kill: never a record
+            tmp.unlink(missing_ok=True)
+    for old_f in ("kpis.csv", "kpis.md", "kpis.tex", "kpis_wide.tex", "decisions.csv", "summary.html"):
+        (out / old_f).unlink(missing_ok=True)
+    store.atomic_write_bytes(study_copy, study_path.read_bytes())
+    manifest = {"study_file": str(study_path), "study_sha256": study.sha256, "seed": first.study.seed,
+                "scenarios": names, "schemes": all_schemes(schemes),
+                "schemes_by_scenario": schemes if isinstance(schemes, dict) else None,
+                "control_plane": list(first.schemes.control_plane), "snapshots_requested": n, "snapshots_done": {},
+                "workers": workers, "backend": backend, "package_version": __version__, "versions": store.versions(),
+                "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(), "complete": False, "files": []}
+    store.write_manifest(out, manifest)
+    t_sim = time.perf_counter()
+    try:
+        with verbose_solvers(verbose):  # the solvers' own output (also in the workers): stdout or nowhere
+            if backend == "dask":
+                done = runner.run_dask(str(study_copy), names, schemes, n, str(out), bool(resume), checkpoint_every,
+                                       quiet, scheduler, workers, connect_timeout_s=connect_timeout_s)
+            else:
+                done = runner.run_local(str(study_copy), names, schemes, n, str(out), bool(resume), checkpoint_every,
+                                        quiet, workers)
+    except (Interrupted, KeyboardInterrupt) as exc:
+        name = exc.name if isinstance(exc, Interrupted) else "SIGINT"
+        manifest.update(interrupted=name, interrupted_utc=dt.datetime.now(dt.timezone.utc).isoformat())
+        store.write_manifest(out, manifest)  # still "complete": false; the records written so far are valid
+        if isinstance(exc, Interrupted):
+            exc.hint = f"the run in {out} is incomplete and resumable: rerun the same command with --resume"
+        raise
+    for d in done:
+        manifest["snapshots_done"][d["scenario"]] = n[d["scenario"]]
+    manifest["timings_s"] = {d["chain"]: d["timings"] for d in done}
+    manifest["simulate_wall_s"] = time.perf_counter() - t_sim
+    manifest["recomputed"] = [p for d in done for p in d["recomputed"]]
+    store.write_manifest(out, manifest)
+    t_rep = time.perf_counter()
+    return_freed_memory()
+    files, rows, extras = report.regenerate(out, study, names, schemes, n, results=results, command=command)
+    manifest.update(files=files, complete=True, finished_utc=dt.datetime.now(dt.timezone.utc).isoformat(),
+                    report_wall_s=time.perf_counter() - t_rep)
+    store.write_manifest(out, manifest)
+    if not quiet:
+        print(report.kpis_markdown(rows, extras))
+        print(f"wrote {out}/kpis.csv, kpis.md, kpis.tex, decisions.csv, manifest.json, run.log and"
+              f" {sum(f.startswith('figures/') for f in files)} figures")
+    if not open_tables:
+        return out
+    from .results import open_run
+
+    return open_run(out)
