@@ -6,10 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lmcsn_opt.linkrate import spectral_efficiency
 from lmcsn_opt.options import option
 from lmcsn_opt.scheme import Decision, register
 
-from .hopping import neighbours, SlotState, add_background, avoids, frame_length, serving_links
+from .hopping import SlotState, add_background, avoids, frame_length, neighbours, serving_links
 
 
 @dataclass(frozen=True)
@@ -31,8 +32,6 @@ class Greedy:
         self.cfg, self.options = cfg, options
 
     def decide(self, snap, state):
-        from lmcsn_opt.evaluate import spectral_efficiency
-
         cfg = self.cfg
         serve = serving_links(snap, cfg)
         has = serve >= 0

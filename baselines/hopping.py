@@ -347,8 +347,9 @@ def cyclic_frame(snap, links: np.ndarray, n_slots: int, avoidance: str, offset: 
     else:
         p_ptr, p_cells, p_rows = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     conf = snap.scene.conflicts.tocsr()
-    cyclic_slots(int(n_slots), int(offset), int(B), avoidance == "none", order.astype(np.int64), bounds.astype(np.int64),
-                 cls_start, np.flatnonzero(~static).astype(np.int64), sats.astype(np.int64), cell_of, col_of, links,
+    cyclic_slots(int(n_slots), int(offset), int(B), avoidance == "none", order.astype(np.int64),
+                 bounds.astype(np.int64), cls_start, np.flatnonzero(~static).astype(np.int64), sats.astype(np.int64),
+                 cell_of, col_of, links,
                  conf.indptr.astype(np.int64), conf.indices.astype(np.int64), used_all.astype(np.int64),
                  p_ptr.astype(np.int64), p_cells, p_rows, fixed, alpha)
     return alpha

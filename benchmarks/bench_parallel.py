@@ -83,7 +83,8 @@ def main():
              f"| 2 workers (a snapshot producer and {len(chains2)} chains in {len(per_proc)} processes, shared"
              f" memory) | {s2:.1f} | {s1 / s2:.2f} | {k2 == k1} |",
              f"| Dask LocalCluster, 2 workers (one task per scenario) | {sd:.1f} | {s1 / sd:.2f} | {kd == k1} |", "",
-             f"Speed-up of each alternating 1-worker / 2-worker pair: {', '.join(f'{r:.2f}' for r in ratios)} (the table"
+             f"Speed-up of each alternating 1-worker / 2-worker pair: {', '.join(f'{r:.2f}' for r in ratios)}"
+             " (the table"
              f" shows pair {best + 1}, the upper median; the spread is the machine's: the same work takes more CPU time"
              " when both cores are busy, by a varying amount).", "",
              f"With 2 workers the processes used {cpu2:.0f} s of CPU for the {s1:.0f} s of the 1-worker run; the"

@@ -14,7 +14,6 @@ import os
 import platform
 import resource
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -26,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from lmcsn_opt import config, orbits, snapshot  # noqa: E402
-from lmcsn_opt._memory import keep_freed_memory  # noqa: E402
+from lmcsn_opt.freed_memory import keep_freed_memory  # noqa: E402
 
 
 def _median_time(fn, repeat=3):

@@ -16,8 +16,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from lmcsn_opt import compare, config  # noqa: E402
-from lmcsn_opt._memory import keep_freed_memory  # noqa: E402
-from lmcsn_opt.formulations.common import installed_solvers  # noqa: E402
+from lmcsn_opt.freed_memory import keep_freed_memory  # noqa: E402
+from lmcsn_opt.solvers import installed_solvers  # noqa: E402
 
 
 def main():

@@ -18,7 +18,6 @@ import io
 import os
 import pstats
 import resource
-import shutil
 import subprocess
 import sys
 import time
@@ -31,13 +30,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
 from lmcsn_opt import config, evaluate, mobility, orbits, scheme, snapshot, traffic  # noqa: E402
-from lmcsn_opt._memory import keep_freed_memory  # noqa: E402
+from lmcsn_opt.freed_memory import keep_freed_memory  # noqa: E402
 
 
 def _cfg(ue_per_cell=100, sub_area=False, res=4, full_buffer=False):
     cfg = config.load_study(ROOT / "studies" / "paper.toml").scenario("ue100")
-    cfg = dataclasses.replace(cfg, traffic=dataclasses.replace(cfg.traffic, ue_per_cell=ue_per_cell,
-                                                                model="full_buffer" if full_buffer else "poisson_sessions"))
+    cfg = dataclasses.replace(cfg, traffic=dataclasses.replace(
+        cfg.traffic, ue_per_cell=ue_per_cell, model="full_buffer" if full_buffer else "poisson_sessions"))
     if sub_area:
         cfg = dataclasses.replace(cfg, area=dataclasses.replace(cfg.area, lat_min_deg=33.0, lat_max_deg=37.0,
                                                                  lon_min_deg=98.0, lon_max_deg=102.0))
@@ -121,7 +120,8 @@ def profile_top(n: int, top: int = 12) -> str:
     for (file, line, fn), (cc, nc, tt, ct, _) in sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:top]:
         where = f"{Path(file).name}:{line}({fn})" if file != "~" else fn
         rows.append(f"| `{where}` | {nc} | {tt / n:.4f} | {ct / n:.4f} |")
-    return "\n".join(["| function | calls | own s per snapshot | cumulative s per snapshot |", "|---|---|---|---|", *rows])
+    return "\n".join(["| function | calls | own s per snapshot | cumulative s per snapshot |", "|---|---|---|---|",
+                      *rows])
 
 
 def main():
@@ -141,8 +141,9 @@ def main():
              ("4 x 4 deg sub-area, res 5", _cfg(100, sub_area=True, res=5))]
     for name, cfg in cases:
         m = stage_times(cfg, n)
-        lines.append(f"| {name} | {m['cells']} | {m['ues']} | {m['links']} | {m['entries'] / 1e6:.1f} | {m['build']:.3f}"
-                     f" | {m['decide']:.3f} | {m['evaluate']:.3f} | {m['evaluate_full_buffer']:.3f} | {m['nearest']:.3f}"
+        lines.append(f"| {name} | {m['cells']} | {m['ues']} | {m['links']} | {m['entries'] / 1e6:.1f}"
+                     f" | {m['build']:.3f} | {m['decide']:.3f} | {m['evaluate']:.3f}"
+                     f" | {m['evaluate_full_buffer']:.3f} | {m['nearest']:.3f}"
                      f" | {m['ssb_plan_nearest']:.3f} |")
         print(lines[-1], flush=True)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import filecmp
-import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -53,17 +51,20 @@ def main():
     fb.write_text(text.replace('model = "poisson_sessions"', 'model = "full_buffer"'))
     cases = [
         ("ue100, round robin + PF + both control-plane schemes, `--workers 2`", 300,
-         ["run", str(paper), "--scenario", "ue100", "--snapshots", n, "--workers", "2", "--quiet", "--out", str(tmp / "w2")]),
+         ["run", str(paper), "--scenario", "ue100", "--snapshots", n, "--workers", "2", "--quiet", "--out",
+          str(tmp / "w2")]),
         ("the same, `--workers 1`", 480,
-         ["run", str(paper), "--scenario", "ue100", "--snapshots", n, "--workers", "1", "--quiet", "--out", str(tmp / "w1")]),
+         ["run", str(paper), "--scenario", "ue100", "--snapshots", n, "--workers", "1", "--quiet", "--out",
+          str(tmp / "w1")]),
         ("the same with full-buffer traffic, `--workers 2`", 600,
-         ["run", str(fb), "--scenario", "ue100", "--snapshots", n, "--workers", "2", "--quiet", "--out", str(tmp / "fb")]),
+         ["run", str(fb), "--scenario", "ue100", "--snapshots", n, "--workers", "2", "--quiet", "--out",
+          str(tmp / "fb")]),
         ("both scenarios (`lmcsn run studies/paper.toml --snapshots 600`), report included", 600,
          ["run", str(paper), "--snapshots", n, "--quiet", "--out", str(tmp / "both")]),
     ]
     lines = [f"Measured {time.strftime('%Y-%m-%d')} on this 2-core machine, {n} snapshots, one run after the other"
-             " (`python benchmarks/bench_study.py --write`); wall-clock time of the whole command (start-up, simulation,"
-             " report), peak RSS of its largest process.", "",
+             " (`python benchmarks/bench_study.py --write`); wall-clock time of the whole command (start-up,"
+             " simulation, report), peak RSS of its largest process.", "",
              "| run | wall (m:s) | target | peak RSS (GiB) |", "|---|---|---|---|"]
     for name, target, a in cases:
         wall, rss = _run(a)

@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from lmcsn_opt import config, runner  # noqa: E402
-from lmcsn_opt._memory import keep_freed_memory  # noqa: E402
+from lmcsn_opt.freed_memory import keep_freed_memory  # noqa: E402
 
 
 def _run(cfg, n, schemes=("round_robin",)):
@@ -50,14 +50,16 @@ def main():
               f" **{total / 60:.1f} min** ({total / n:.2f} s per snapshot), peak RSS {rss:.2f} GiB.", "",
               "| stage | total (s) | per snapshot (s) |", "|---|---|---|",
               f"| setup (cells, UE drop, propagation) | {tm['setup_s']:.1f} | - |",
-              f"| geometry + snapshot (gains, SNR, SSB, N-asset) | {tm['snapshot_s']:.1f} | {tm['snapshot_s'] / n:.3f} |",
+              f"| geometry + snapshot (gains, SNR, SSB, N-asset) | {tm['snapshot_s']:.1f}"
+              f" | {tm['snapshot_s'] / n:.3f} |",
               f"| traffic (sessions, backlog) | {tm['traffic_s']:.1f} | {tm['traffic_s'] / n:.3f} |",
               f"| decide (round robin) | {rr['decide_s']:.1f} | {rr['decide_s'] / n:.3f} |",
               f"| evaluate (SINR, PF) | {rr['evaluate_s']:.1f} | {rr['evaluate_s'] / n:.3f} |",
               f"| KPI | {t_kpi:.1f} | {t_kpi / n:.4f} |"]
     cp_total = 0.0
     for cp in res.cp_runs:
-        lines.append(f"| control plane: {cp.name} (SSB plan, access, handover) | {cp.time_s:.1f} | {cp.time_s / n:.3f} |")
+        lines.append(f"| control plane: {cp.name} (SSB plan, access, handover) | {cp.time_s:.1f}"
+                     f" | {cp.time_s / n:.3f} |")
         cp_total += cp.time_s
     up_total = tm["snapshot_s"] + tm["traffic_s"] + rr["decide_s"] + rr["evaluate_s"]
     lines += ["", f"Control plane (both schemes, hotspot UEs included) adds {cp_total:.0f} s to the user plane's"

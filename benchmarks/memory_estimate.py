@@ -33,12 +33,13 @@ A4 = {"area.lat_min_deg": 30.0, "area.lat_max_deg": 34.0, "area.lon_min_deg": 95
 A10 = {"area.lat_min_deg": 30.0, "area.lat_max_deg": 40.0, "area.lon_min_deg": 95.0, "area.lon_max_deg": 105.0}
 
 # name -> (what, overrides of studies/paper.toml)
-BASE_CASE = ("base (calibrates memcheck's fixed bases): 1 x 1 deg, 1 UE per cell, no margin", {**A1, "traffic.ue_per_cell": 1, "cells.n_hotspots": 0,
-                                                             "area.interference_margin_km": 0.0})
+BASE_CASE = ("base (calibrates memcheck's fixed bases): 1 x 1 deg, 1 UE per cell, no margin",
+             {**A1, "traffic.ue_per_cell": 1, "cells.n_hotspots": 0, "area.interference_margin_km": 0.0})
 CASES = {
     "small": ("4 x 4 deg, 100 UEs per cell, 60 x 30 satellites", A4),
     "ues": ("10 x 10 deg, 2000 UEs per cell", {**A10, "traffic.ue_per_cell": 2000}),
-    "sats": ("10 x 10 deg, 120 x 60 satellites", {**A10, "constellation.planes": 120, "constellation.sats_per_plane": 60}),
+    "sats": ("10 x 10 deg, 120 x 60 satellites",
+             {**A10, "constellation.planes": 120, "constellation.sats_per_plane": 60}),
 }
 EXTRA_CASES = {"paper": ("the reference area (20 x 20 deg), 100 UEs per cell", {})}
 
@@ -128,12 +129,14 @@ def table(rows: list[dict]) -> str:
            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         top = next((d for d in r["drivers"] if d[0] != "--workers"), r["drivers"][0])
-        out.append(f"| {what[r['name']]} | {r['cells']} | {r['ues']} | {r['sats']} | {r['workers']} | {r['snapshots']} |"
+        out.append(f"| {what[r['name']]} | {r['cells']} | {r['ues']} | {r['sats']} | {r['workers']}"
+                   f" | {r['snapshots']} |"
                    f" {r['estimate'] / 1e6:.0f} | {r['measured'] / 1e6:.0f} | {r['estimate'] / r['measured']:.2f} |"
                    f" {r['pss'] / 1e6:.0f} | {r['rss'] / 1e6:.0f} | `{top[0]}` {top[2] / 1e6:.0f} MB |")
     ratios = [r["estimate"] / r["measured"] for r in rows if r["name"] in CASES]
     out += ["", f"Estimate / measured over the three study sizes (small, 2000 UEs per cell, 120 x 60 satellites):"
-            f" {min(ratios):.2f} to {max(ratios):.2f}; tests/test_memcheck.py holds them within the factor 1.5 of issue 14."]
+            f" {min(ratios):.2f} to {max(ratios):.2f}; tests/test_memcheck.py holds them within the factor 1.5"
+            " of issue 14."]
     return "\n".join(out)
 
 

@@ -13,7 +13,8 @@ import time
 import warnings
 from pathlib import Path
 
-from lmcsn_opt.formulations import common, sca
+from lmcsn_opt import solvers
+from lmcsn_opt.formulations import sca
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -29,7 +30,7 @@ def main(scenario: str, deltas: list[float]) -> None:
     for d in deltas:
         prob, xv, _, _ = sca.surrogate(inst, x0, strong, weak, tie_break=d)
         t0 = time.perf_counter()
-        out = common.solve(prob, "clarabel", 120.0, settings=sca.SOLVER_SETTINGS)
+        out = solvers.solve(prob, "clarabel", 120.0, settings=sca.SOLVER_SETTINGS)
         wall = time.perf_counter() - t0
         phi = sca.pf_value(inst, sca.feasible(inst, xv.value)) if xv.value is not None else float("nan")
         print(f"{scenario} tie_break={d}: {out.status}, {out.iterations} iterations, {wall:.0f} s;"

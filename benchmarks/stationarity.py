@@ -79,11 +79,12 @@ DROPS = (1, 2, 4, 12)
 def drops_table(full: dict | None) -> tuple[list, float]:
     """Studies of 12 snapshots split into time.drops drops spread over the pattern period, against the
     60-snapshot contiguous study (``full``: its records per hotspot UE count; run here when None)."""
-    lines = ["", f"Studies of {SHORT} snapshots in time.drops drops (drop d starts d / drops of the 190 s pattern period"
-             " after the start, each with its own 6 warm-up snapshots and fresh state) and of 60 snapshots in 4 drops,"
-             " against the contiguous 60-snapshot study (deadline queue): user rate p5 (kbit/s) and unmet capacity"
-             " mean (Mbit/s), with the relative difference.", "",
-             "| traffic | snapshots, drops | user rate p5 | unmet mean | dropped share, hotspots |", "|---|---|---|---|---|"]
+    lines = ["", f"Studies of {SHORT} snapshots in time.drops drops (drop d starts d / drops of the 190 s pattern"
+             " period after the start, each with its own 6 warm-up snapshots and fresh state) and of 60 snapshots in 4"
+             " drops, against the contiguous 60-snapshot study (deadline queue): user rate p5 (kbit/s) and unmet"
+             " capacity mean (Mbit/s), with the relative difference.", "",
+             "| traffic | snapshots, drops | user rate p5 | unmet mean | dropped share, hotspots |",
+             "|---|---|---|---|---|"]
     total = 0.0
     for label, hot_ues in (("reference", 500), ("overloaded", 5000)):
         if full is None or hot_ues not in full:
@@ -131,7 +132,8 @@ def main() -> None:
     windows = ["", "The five disjoint 12-snapshot windows of the same runs (deadline queue): user rate p5 (kbit/s),"
                " unmet capacity mean (Mbit/s); the lit share (mean over cells) shows the geometry, whose pattern"
                " over the area repeats every 190 s (orbital period / 30 satellites per plane).", "",
-               "| traffic | window | user rate p5 | unmet mean | lit share | queue (Gbit) |", "|---|---|---|---|---|---|"]
+               "| traffic | window | user rate p5 | unmet mean | lit share | queue (Gbit) |",
+               "|---|---|---|---|---|---|"]
     total, full = 0.0, {}
     for label, hot_ues, over in cases:
         recs, hot, dt = run(label, hot_ues, **over)
@@ -146,8 +148,8 @@ def main() -> None:
                 windows.append(f"| {label.split(',')[0]} | {w * SHORT}-{(w + 1) * SHORT - 1} | {m['p5_kbps']:.1f} |"
                                f" {m['unmet_mbps']:.4f} | {lit:.3f} | {m['queue_gbit']:.2f} |")
     drops, dt_drops = drops_table(full)
-    text = "\n".join(lines + windows + drops + ["", f"{len(cases)} runs of 60 snapshots (+ warm-up) in {total:.0f} s and"
-                                                f" the drop runs in {dt_drops:.0f} s on this machine (2 cores)."])
+    text = "\n".join(lines + windows + drops + ["", f"{len(cases)} runs of 60 snapshots (+ warm-up) in {total:.0f} s"
+                                                f" and the drop runs in {dt_drops:.0f} s on this machine (2 cores)."])
     print(text)
     if args.write:
         write_block(ROOT, "stationarity", text)

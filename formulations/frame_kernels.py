@@ -93,8 +93,8 @@ def _weak_gain(A, I, sc, g, snr, weight, demand, alpha, mbit_per_se, se_alpha, s
 
 
 @njit(cache=True, nogil=True)
-def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_val, t_weak, snr, bg, g, sat, weight, demand,
-                  alpha, mbit_per_se, se_alpha, se_max, beams, n_sat, n_cells, passes, refresh):
+def polish_passes(A, g_ptr, g_idx, g_val, s_ptr, s_idx, s_val, t_ptr, t_idx, t_val, t_weak, snr, bg, g, sat, weight,
+                  demand, alpha, mbit_per_se, se_alpha, se_max, beams, n_sat, n_cells, passes, refresh):
     """Local search on the frame A [F, n] (bool, in place; module docstring). Coupling G as CSR (aggressor rows:
     g_ptr, g_idx, g_val), its strong entries (those screened exactly: s_ptr, s_idx, s_val) and its transpose
     (t_*, t_weak flags the rest).

@@ -3,7 +3,7 @@ on small instances (illumination_milp).
 
 Relaxation, over the target links l of a snapshot (x_l = share of the frame's slots in which l is lit):
 
-    x_l in [0, 1]                                   (Variable bounds, not rows: SOLVER-NOTES.md)
+    x_l in [0, 1]                                   (Variable bounds, not rows: docs/MODEL.md)
     sum_{l of satellite s} x_l <= B                 beam budget (average over the frame)
     sum_{l on cell c} x_l <= 1                      at most one serving beam per cell per slot
     sum_{l on cells of K} x_l <= 1                  interference avoidance, for every clique K of
@@ -33,8 +33,9 @@ import scipy.sparse as sp
 
 from lmcsn_opt.options import option
 from lmcsn_opt.scheme import Decision, SolveInfo, fallback_schemes, make, register
+from lmcsn_opt.solvers import installed_solvers, solve
 
-from .common import LinkData, installed_solvers, link_data, solve
+from .common import LinkData, link_data
 from .rounding import round_pattern
 
 OBJECTIVES = ("max_served", "max_min", "proportional_fair")
@@ -143,7 +144,8 @@ class IlluminationOptions:
     time_limit_s: float = option(60.0, "Solver time limit.", "s", lo=0.0, lo_open=True)
     osqp_regularization: float = option(1e-3, "Weight eps of the -eps ||x||^2 term given to OSQP (a QP solver: the"
                                       " pure LP needs >20,000 iterations, cvxpy PR #871).", lo=0.0, hi=1e3)
-    warm_start: bool = option(False, "cvxpy warm start on re-solves (it can make HiGHS slower: SOLVER-NOTES.md).")
+    warm_start: bool = option(False, "cvxpy warm start on re-solves (it can make HiGHS slower: docs/MODEL.md,"
+                              " solver facts).")
 
 
 class _Relaxed:

@@ -16,9 +16,19 @@ import numpy as np
 
 from lmcsn_opt.options import option
 from lmcsn_opt.scheme import Decision, SolveInfo, fallback_schemes, make, register
+from lmcsn_opt.solvers import installed_solvers, solve
 
-from .common import LinkData, installed_solvers, link_data, solve
-from .illumination import SUITS, IlluminationLP, IlluminationOptions, clique_matrix, incidence, frame_slots, objective_value, MBIT
+from .common import LinkData, link_data
+from .illumination import (
+    MBIT,
+    SUITS,
+    IlluminationLP,
+    IlluminationOptions,
+    clique_matrix,
+    frame_slots,
+    incidence,
+    objective_value,
+)
 
 
 def build_milp(data: LinkData, F: int, objective: str = "max_served"):

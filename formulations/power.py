@@ -14,7 +14,8 @@ section 6.2). Measured on paper-study slots (447 beams), Clarabel returns "optim
 and "optimal_inaccurate" on others of the same family; the scheme therefore records the GP's status
 and, when it is not optimal, solves the same max-min problem exactly by bisection on t (quasiconvex:
 for fixed t the constraints are linear in q, an LP feasibility test with HiGHS through scipy;
-Boyd & Vandenberghe, Convex Optimization, section 4.2.5), also recorded. I_b is the interference of the beams held at nominal power (the background beams of
+Boyd & Vandenberghe, Convex Optimization, section 4.2.5), also recorded.
+I_b is the interference of the beams held at nominal power (the background beams of
 the interfering satellites) and of couplings below ``coupling_floor`` (folded in at nominal power to
 keep the program sparse). Checked against bisection on t with an LP feasibility test in q.
 
@@ -49,7 +50,7 @@ def power_maxmin(s_bb: np.ndarray, s_cross: sp.spmatrix, i_fixed: np.ndarray, sa
     of each beam (budget = its number of beams at nominal power)."""
     import cvxpy as cp
 
-    from .common import CVXPY_NAME, installed_solvers, solver_output, solvers_verbose
+    from lmcsn_opt.solvers import CVXPY_NAME, installed_solvers, solver_output, solvers_verbose
 
     n = s_bb.size
     if solver not in installed_solvers():
@@ -82,7 +83,8 @@ def power_maxmin(s_bb: np.ndarray, s_cross: sp.spmatrix, i_fixed: np.ndarray, sa
                                        solve_s=time.perf_counter() - t0)
     wall = time.perf_counter() - t0
     st = prob.solver_stats
-    info = SolveInfo(solver=solver, status=str(prob.status), objective=float(t.value) if t.value is not None else np.nan,
+    info = SolveInfo(solver=solver, status=str(prob.status),
+                     objective=float(t.value) if t.value is not None else np.nan,
                      bound=float(t.value) if t.value is not None else np.nan,
                      compile_s=float(getattr(prob, "compilation_time", 0.0) or 0.0),
                      solve_s=float(st.solve_time) if st and st.solve_time else wall,

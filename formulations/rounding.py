@@ -1,7 +1,8 @@
 """Rounding of a time-share solution x[link] in [0, 1] into a feasible per-slot pattern alpha[slot, link].
 
 Each cell with a positive total share gets max(1, round(F s)) slots of an F-slot frame on the
-link delivering most of its relaxed service (s = the share that link needs to deliver all of it), trimmed so that no satellite exceeds B * F beam-slots (slot_counts). Links are then
+link delivering most of its relaxed service (s = the share that link needs to deliver all of it),
+trimmed so that no satellite exceeds B * F beam-slots (slot_counts). Links are then
 placed, largest n_l first, into the slots where they fit (satellite beam budget, the cell not lit,
 no conflicting cell lit), preferring the emptiest slots; a link that finds fewer feasible slots than
 n_l gets as many as fit. Every slot of the result satisfies the budget and the avoidance rule, so
@@ -18,7 +19,8 @@ def slot_counts(x: np.ndarray, cell: np.ndarray, sat: np.ndarray, F: int, B: int
                 rate: np.ndarray | None = None) -> np.ndarray:
     """Integer slots per link from shares x: every cell with a positive total share gets
     max(1, round(F * s)) slots (at most F), all on the link l* delivering most of its relaxed service,
-    s = sum_l x_l r_l / r_l* (one serving satellite per cell per frame; r = 1 without ``rate``), then trimmed to B*F beam-slots per satellite (the links whose
+    s = sum_l x_l r_l / r_l* (one serving satellite per cell per frame; r = 1 without ``rate``),
+    then trimmed to B*F beam-slots per satellite (the links whose
     rounding gained most lose first). A cell asking for a small share still gets one slot: the frame
     cannot represent less, and a dark cell would serve nothing."""
     x = np.clip(x, 0.0, 1.0)

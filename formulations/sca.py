@@ -71,10 +71,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from lmcsn_opt.linkrate import lit_rx_rows, spectral_efficiency
 from lmcsn_opt.options import option
 from lmcsn_opt.scheme import Decision, SolveInfo, fallback_schemes, make, register
+from lmcsn_opt.solvers import installed_solvers, solve
 
-from .common import installed_solvers, solve
 from . import frame_kernels
 from .surrogate_solver import SurrogateTerms, solve_first_order
 
@@ -206,7 +207,8 @@ def fair_weights(inst: SinrInstance, x0: np.ndarray, alpha: float,
     """(weight [C], tie ratio [C]) of the PF surrogate that minorises the alpha-fair objective at x0 (alpha < 1):
     s^(1 - alpha) = exp((1 - alpha) log s) >= s0^(1 - alpha) (1 + (1 - alpha)(L - log s0)) for any lower bound L of
     log s (tangent of the convex exp; the 1 / (1 - alpha) of F cancels the tangent's 1 - alpha), so up to a
-    constant the surrogate is the PF one with the weights w_c^alpha min(d_c, s0_c)^(1 - alpha); its tie-break term carries w_c^alpha s0_c^(1 - alpha), i.e.
+    constant the surrogate is the PF one with the weights w_c^alpha min(d_c, s0_c)^(1 - alpha); its tie-break
+    term carries w_c^alpha s0_c^(1 - alpha), i.e.
     the ratio (s0_c / min(d_c, s0_c))^(1 - alpha) to those weights."""
     p = 1.0 - alpha
     s0 = np.maximum(served_mbit(inst, x0, i0), 1e-12)
@@ -492,14 +494,16 @@ def solve_sca(inst: SinrInstance, K: int = 3, solver: str = "clarabel", max_roun
               coupling_floor: float = 0.02, time_limit_s: float = 300.0, x0: np.ndarray | None = None,
               tie_break: float = 0.0, retry_solver: str | None = None, alpha: float = 1.0,
               spread: float = 0.0, max_iterations: int = 400, floor: np.ndarray | None = None) -> ScaResult:
-    """MM rounds from x0 (default: best_start, which is start_point with one link per cell) until a round raises the geometric-mean service by less
+    """MM rounds from x0 (default: best_start, which is start_point with one link per cell) until a round
+    raises the geometric-mean service by less
     than ``tolerance``, or max_rounds. A round's point is accepted only if it raises Phi (evaluated
     exactly, after ``feasible``); a round ending "optimal_inaccurate" with a point is accepted on that
     test too (status "optimal; N rounds optimal_inaccurate, verified"); any other status ends the loop
     with the last accepted point (none accepted: x None, the caller falls back). With ``retry_solver``, a
     round that ``solver`` cannot solve is solved again by it (the same surrogate; its point passes the same
     test) before the loop ends (measured: Clarabel failed round 3 of a full-buffer snapshot of
-    illumination_sca_pf_assoc, whose spread start needs 7 rounds). ``alpha`` < 1 maximises the alpha-fair objective (fair_value) instead of
+    illumination_sca_pf_assoc, whose spread start needs 7 rounds). ``alpha`` < 1 maximises the alpha-fair
+    objective (fair_value) instead of
     Phi: each round is the PF surrogate with the weights of fair_weights at the current point, a minoriser of the
     alpha-fair objective, so the same ascent and acceptance rules hold with fair_value in place of Phi. With x0
     given (a warm start), ``floor`` is a point the result never ends below (stop "...; start kept"), e.g. the cold
@@ -661,7 +665,8 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
     its best single change, if it raises the objective: light it in one more slot, darken it in one of its slots,
     or move it from one of its slots to another, within the beam budget and one link per cell and slot. Ends
     after ``passes`` passes or the first pass without a change (converged: no screened move passes its check;
-    an exact search, exact_floor = 0, may still find one). Returns the frame and the number of changes. Why: the relaxation averages the interference over a slot type, so it leaves beams dark that are
+    an exact search, exact_floor = 0, may still find one). Returns the frame and the number of changes. Why:
+    the relaxation averages the interference over a slot type, so it leaves beams dark that are
     worth lighting in the slots where they disturb least (docs/MODEL.md).
 
     The moves are screened, then checked. Screening: the victims a link's beam reaches with a coupling of at
@@ -671,7 +676,8 @@ def polish_frame(inst: SinrInstance, frame: np.ndarray, alpha: float = 1.0, pass
     the pass and refreshed every ``refresh`` changes (0: never; first_order_victim_gain). Check: the best
     screened move is applied only if its exact change of the objective, over all of the link's victims in the
     one or two slots it touches, is positive; so no change lowers the objective whatever the floor
-    (exact_floor = inf screens every victim to first order, 0 screens exactly). State (interference, rates, cells' service) is updated in place; each pass starts from a
+    (exact_floor = inf screens every victim to first order, 0 screens exactly). State (interference, rates,
+    cells' service) is updated in place; each pass starts from a
     full recomputation. On the reference snapshot 3 screened passes take 16 s against 135 s for the exact search
     (exact_floor = 0, every victim in every slot) and end at the same frame value to 1e-5 (docs/MODEL.md)."""
     if method == "compiled":
@@ -779,7 +785,8 @@ def polish_frame_compiled(inst: SinrInstance, frame: np.ndarray, alpha: float = 
     n_sat = int(inst.sat.max(initial=-1)) + 1
     changes, _ = frame_kernels.polish_passes(
         A, G.indptr.astype(np.int64), G.indices.astype(np.int64), G.data.astype(float),
-        strong.indptr.astype(np.int64), strong.indices.astype(np.int64), strong.data.astype(float), GT.indptr.astype(np.int64), GT.indices.astype(np.int64), GT.data.astype(float), GT.data < exact_floor,
+        strong.indptr.astype(np.int64), strong.indices.astype(np.int64), strong.data.astype(float),
+        GT.indptr.astype(np.int64), GT.indices.astype(np.int64), GT.data.astype(float), GT.data < exact_floor,
         inst.snr.astype(float), inst.background.astype(float), inst.groups.astype(np.int64),
         inst.sat.astype(np.int64), inst.weight.astype(float), inst.demand_mbit.astype(float), float(alpha),
         float(inst.mbit_per_se), float(inst.se_alpha), float(inst.se_max), int(inst.beams_per_sat), n_sat,
@@ -816,7 +823,6 @@ def point_snr(snap, cfg, inst: SinrInstance, links: np.ndarray, K: int) -> np.nd
     subcarriers of link abstraction (MIESM, Brueninghaus et al., PIMRC 2005): the centre's SNR overstates a
     link by its beam's roll-off inside the cell, and more for the beams near nadir, whose footprints are
     smallest (docs/MODEL.md, "Rates at the UE positions")."""
-    from lmcsn_opt.evaluate import spectral_efficiency
 
     i_ref = interference(inst, start_point(inst, K)).mean(axis=1)  # primary links lit, the others dark
     S = snap.point_snr_lin[links].astype(float)
@@ -829,14 +835,14 @@ def point_snr(snap, cfg, inst: SinrInstance, links: np.ndarray, K: int) -> np.nd
     return np.expm1(se * LN2) * (1.0 + i_ref)
 
 
-def sinr_instance(snap, cfg, candidates: int = 1, link_snr: str = "centre", K: int = 3) -> tuple[SinrInstance, np.ndarray]:
+def sinr_instance(snap, cfg, candidates: int = 1, link_snr: str = "centre",
+                  K: int = 3) -> tuple[SinrInstance, np.ndarray]:
     """The instance of a snapshot and its links: with ``candidates`` = 1 the heuristics' association (one
     serving link per cell), with k > 1 up to k candidate links per cell on target satellites (the
     association's link among them, candidate_links), so the program chooses the association too. Real received
     SNRs between the links and the cells (Snapshot.rx_rows), round robin's background beams as the constant
     interference, UEs per cell as PF weights, the runner's demand."""
     from lmcsn_opt.baselines.hopping import aim_colours, serving_links
-    from lmcsn_opt.evaluate import lit_rx_rows
     from lmcsn_opt.traffic import ue_counts
 
     sc = snap.scene
@@ -925,34 +931,37 @@ B_DENSE_SCA = 28  # bytes per [link, cell] coupling entry: rows f32 + f64 + the 
 class ScaOptions:
     solver: str = option("first_order", "Solver of each MM round's convex surrogate: first_order = the compiled"
                        " partial-linearisation method (formulations/surrogate_solver.py; measured on a full-buffer"
-                       " snapshot: 0.5 s against Clarabel's 98 s per round, the same optimum to 1e-8); clarabel or scs ="
-                       " the exponential-cone program through cvxpy, the reference (docs/MODEL.md).",
+                       " snapshot: 0.5 s against Clarabel's 98 s per round, the same optimum to 1e-8); clarabel or"
+                       " scs = the exponential-cone program through cvxpy, the reference (docs/MODEL.md).",
                        choices=SURROGATE_SOLVERS)
     max_iterations: int = option(20, "Iterations, at most, of the first_order solver per round (then its point is kept"
-                               " only if it raises the objective, status iteration_limit: an inexact MM step; measured on a"
-                               " full-buffer snapshot, 15 iterations end 7 rounds 4e-5 below 400, in a third of the time;"
-                               " docs/MODEL.md).", lo=1, hi=100000)
+                               " only if it raises the objective, status iteration_limit: an inexact MM step; measured"
+                               " on a full-buffer snapshot, 15 iterations end 7 rounds 4e-5 below 400, in a third of"
+                               " the time; docs/MODEL.md).", lo=1, hi=100000)
     slot_types: int = option(3, "Slot types K of the frame (3: round robin's colour phases).", lo=1, hi=12)
     max_rounds: int = option(8, "Most surrogate solves (MM rounds).", lo=1, hi=100)
     tolerance: float = option(1e-3, "Stop when a round raises the weighted geometric-mean service (fairness_alpha < 1:"
-                            " the equally-distributed equivalent service) by less than this (relative).", lo=0.0, hi=1.0)
+                            " the equally-distributed equivalent service) by less than this (relative).",
+                            lo=0.0, hi=1.0)
     coupling_floor: float = option(0.02, "Interferers weaker than this (x noise) at a cell enter as a constant at the"
                                  " current point instead of as program rows.", lo=0.0)
     time_limit_s: float = option(300.0, "Solver wall-clock limit per round (measured first rounds: 70-205 s on 2 loaded"
                                " cores, docs/MODEL.md).", "s", lo=0.0, lo_open=True)
     fallback: str = option("round_robin", "Baseline used when the first round fails or the solver is not installed.",
                          choices=fallback_schemes)
-    retry_solver: str = option("scs", "Solver that retries a round the main solver cannot solve (the same surrogate; its"
-                             " point must raise Phi like any round's) before the loop ends (first round: before the"
+    retry_solver: str = option("scs", "Solver that retries a round the main solver cannot solve (the same surrogate;"
+                             " its point must raise Phi like any round's) before the loop ends (first round: before the"
                              " fallback); none: no retry.",
                              choices=SURROGATE_SOLVERS + ("none",))
-    candidates: int = option(1, "Candidate links per cell the program may light: 1 = the association's serving link (the"
-                           " heuristics' links); k > 1: up to k of the cell's candidate links on target satellites, the"
-                           " association's among them, so the program chooses the association too (docs/MODEL.md).",
+    candidates: int = option(1, "Candidate links per cell the program may light: 1 = the association's serving link"
+                           " (the heuristics' links); k > 1: up to k of the cell's candidate links on target"
+                           " satellites, the association's among them, so the program chooses the association too"
+                           " (docs/MODEL.md).",
                            lo=1, hi=10)
-    fairness_alpha: float = option(1.0, "alpha of the alpha-fair objective over UEs (Mo and Walrand 2000): 1 = proportional"
-                                 " fairness (the log objective), 0 = the sum of the served traffic, between the two a"
-                                 " trade of fairness for throughput (fair_value, docs/MODEL.md).", lo=0.0, hi=1.0)
+    fairness_alpha: float = option(1.0, "alpha of the alpha-fair objective over UEs (Mo and Walrand 2000): 1 ="
+                                 " proportional fairness (the log objective), 0 = the sum of the served traffic,"
+                                 " between the two a trade of fairness for throughput (fair_value,"
+                                 " docs/MODEL.md).", lo=0.0, hi=1.0)
     link_snr: str = option("centre", "The program's link SNR: centre = at the cell centre (as the gains are stored);"
                          " points = the effective SNR of the evaluator's mean SE over the cell's sample points"
                          " (point_snr, docs/MODEL.md).", choices=("centre", "points"))
@@ -960,14 +969,15 @@ class ScaOptions:
                               " objective (polish_frame: light, darken or move one link-slot at a time; it stops at the"
                               " first pass without a change; docs/MODEL.md); 0: none.", lo=0, hi=500)
     polish_floor: float = option(0.03, "Coupling (x noise) from which the polish screens a victim exactly; the weaker"
-                               " ones to first order (polish_frame's exact_floor; measured on a full-buffer snapshot: 0.03"
-                               " ends 5 passes where 0.01 does, to 1e-5, in 80 % of the time).", lo=0.0)
-    polish_method: str = option("compiled", "How polish_frame runs: compiled = numba (formulations/frame_kernels.py, a move's"
-                              " screen separable in its two slots; measured on a full-buffer snapshot: 1 pass 2 s"
-                              " against 7 s, the same frames on the toys of tests/test_sca.py); reference = the numpy"
-                              " search.", choices=("compiled", "reference"))
-    start_spread: float = option(0.0, "With candidates > 1: share of each cell's start shares moved onto its other candidate"
-                               " links, so that MM can move the cell (best_start, docs/MODEL.md); 0: none.", lo=0.0, hi=0.9)
+                               " ones to first order (polish_frame's exact_floor; measured on a full-buffer snapshot:"
+                               " 0.03 ends 5 passes where 0.01 does, to 1e-5, in 80 % of the time).", lo=0.0)
+    polish_method: str = option("compiled", "How polish_frame runs: compiled = numba (formulations/frame_kernels.py, a"
+                              " move's screen separable in its two slots; measured on a full-buffer snapshot: 1 pass"
+                              " 2 s against 7 s, the same frames on the toys of tests/test_sca.py); reference = the"
+                              " numpy search.", choices=("compiled", "reference"))
+    start_spread: float = option(0.0, "With candidates > 1: share of each cell's start shares moved onto its other"
+                               " candidate links, so that MM can move the cell (best_start, docs/MODEL.md); 0: none.",
+                               lo=0.0, hi=0.9)
     warm_start: bool = option(False, "Start each snapshot from the previous one's shares, mapped by (cell, satellite)"
                             " (warm_start: a cell whose carried shares are under half its cold start's starts cold;"
                             " the result never ends below the cold start); false: every snapshot from the cold start."
@@ -975,8 +985,8 @@ class ScaOptions:
                             " ending 2-4 % below the cold spread start's 8-9 (docs/MODEL.md), so off by default.")
     tie_break: float = option(0.01, "Weight delta of an uncapped term delta * w log(served) added for the cells with a"
                             " demand: it breaks the degeneracy of cells that sit on the kink of min(demand, served)"
-                            " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed; docs/MODEL.md)."
-                            " 0: the plain PF objective. No effect under full buffer.", lo=0.0, hi=1.0)
+                            " (measured: Clarabel optimal on two demand snapshots where delta = 0 failed;"
+                            " docs/MODEL.md). 0: the plain PF objective. No effect under full buffer.", lo=0.0, hi=1.0)
 
 
 @register("illumination_sca_pf", ScaOptions, uses_cvxpy=True, compare=False)
@@ -999,7 +1009,7 @@ class IlluminationScaPF:
     def decide(self, snap, state):
         from lmcsn_opt.baselines.hopping import add_background
 
-        from .illumination import with_fallback, frame_slots
+        from .illumination import frame_slots, with_fallback
 
         o = self.options
         if not surrogate_solver_installed(o.solver):
@@ -1053,18 +1063,18 @@ class IlluminationScaPF:
 class ScaAssocOptions(ScaOptions):
     candidates: int = option(2, "Candidate links per cell the program may light: the association's serving link and the"
                            " next best by SNR on target satellites (k = 2), or more; docs/MODEL.md.", lo=1, hi=10)
-    link_snr: str = option("points", "The program's link SNR: points = the effective SNR of the evaluator's mean SE over the"
-                         " cell's sample points (point_snr; measured: x1.02 the area traffic capacity and x1.07 the"
-                         " 5th-percentile user rate of centre on a full-buffer snapshot, docs/MODEL.md); centre = at"
-                         " the cell centre.", choices=("centre", "points"))
+    link_snr: str = option("points", "The program's link SNR: points = the effective SNR of the evaluator's mean SE"
+                         " over the cell's sample points (point_snr; measured: x1.02 the area traffic capacity and"
+                         " x1.07 the 5th-percentile user rate of centre on a full-buffer snapshot, docs/MODEL.md);"
+                         " centre = at the cell centre.", choices=("centre", "points"))
     polish_passes: int = option(100, "Passes, at most, of local search on the rounded frame with the exact per-slot"
                               " objective (polish_frame; it stops at the first pass without a change: measured on a"
                               " full-buffer snapshot at fairness_alpha = 0.5, x1.023 the area traffic capacity after 34"
                               " passes and 146 s, x1.018 after 10; docs/MODEL.md); 0: none.", lo=0, hi=500)
-    start_spread: float = option(0.2, "Share of each cell's start shares moved onto its other candidate links, so that MM can"
-                               " move the cell to another satellite (best_start; measured on a full-buffer snapshot: 0.2"
-                               " x1.010 the area traffic capacity of no spread, both run until the tolerance stops them;"
-                               " 0.4 x1.008; docs/MODEL.md); 0: none.",
+    start_spread: float = option(0.2, "Share of each cell's start shares moved onto its other candidate links, so that"
+                               " MM can move the cell to another satellite (best_start; measured on a full-buffer"
+                               " snapshot: 0.2 x1.010 the area traffic capacity of no spread, both run until the"
+                               " tolerance stops them; 0.4 x1.008; docs/MODEL.md); 0: none.",
                                lo=0.0, hi=0.9)
 
 

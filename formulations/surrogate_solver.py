@@ -265,7 +265,8 @@ def _into_budgets(x: np.ndarray, sat: np.ndarray, cell: np.ndarray, n_cells: int
 
 
 def solve_first_order(t: SurrogateTerms, max_iterations: int = 400, tolerance: float = 1e-9,
-                      mu_final: float = 1e-5, armijo: float = 1e-4, time_limit_s: float = math.inf) -> FirstOrderOutcome:
+                      mu_final: float = 1e-5, armijo: float = 1e-4,
+                      time_limit_s: float = math.inf) -> FirstOrderOutcome:
     """Maximise the surrogate ``t`` from its point x0 (module docstring): at most ``max_iterations`` iterations
     (then status "iteration_limit") and ``time_limit_s`` of wall clock (then "time_limit"), each with the last
     iterate, feasible; "numerical_error" (no point) when a value turns non-finite."""

@@ -3,7 +3,7 @@
 - ``power_maxmin``: the base scheme's pattern, then per slot the max-min SINR powers of the lit target
   beams (formulations/power.py) as Decision.power_share (background beams stay at nominal power).
 - ``bandwidth_pf``: the base scheme's pattern; inside every lit beam the band is split among the UEs
-  with data by the convex program max sum_i w_i log(s_i r_i), sum_i s_i <= 1 (formulations/bandwidth.py),
+  with data by the convex program max sum_i w_i log(s_i r_i), sum_i s_i <= 1 (lmcsn_opt/inbeam.py),
   instead of the slot-by-slot PF scheduler.
 """
 
@@ -16,7 +16,6 @@ import numpy as np
 
 from lmcsn_opt.options import option
 from lmcsn_opt.scheme import Decision, SolveInfo, base_schemes, make, register
-
 
 B_CSR = 24  # bytes per gain entry of power_maxmin's CSR matrices (memory_terms)
 
@@ -70,7 +69,8 @@ class PowerMaxMin:
         ok = all(s.endswith("optimal") or s.endswith("bisection") for s in statuses)
         solver = "fixed_point" if o.method == "fixed_point" else "clarabel+highs"
         info = SolveInfo(solver=solver, status="; ".join(sorted(set(statuses))) or "no lit beams",
-                         objective=float(np.min(objs)) if objs else np.nan, bound=float(np.min(objs)) if objs else np.nan,
+                         objective=float(np.min(objs)) if objs else np.nan,
+                         bound=float(np.min(objs)) if objs else np.nan,
                          compile_s=dec.info.compile_s, solve_s=dec.info.solve_s + solve_s, iterations=len(statuses))
         del ok
         return Decision(scheme=self.name, alpha=dec.alpha, power_share=share, relaxed=dec.relaxed, info=info), state

@@ -217,7 +217,7 @@ def write_figure(cfg, res: CalibrationResult, path) -> None:
     fig.suptitle(f"{cfg.study.name}: {res.sinr_db.size} UEs in {int((res.grid.tier <= c.serving_tiers).sum())}"
                  f" serving beams, reuse {c.frequency_reuse}; published: {c.reference_source or '-'}", fontsize=9)
     fig.tight_layout()
-    from .report import save_figure
+    from .figures import save_figure
 
     save_figure(fig, path, dpi=120, bbox_inches=None)  # atomic: a figure is complete or absent
     plt.close(fig)

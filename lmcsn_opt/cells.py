@@ -10,9 +10,8 @@ Reference: Uber H3 v4 API (``polygon_to_cells`` with centre containment,
 
 from __future__ import annotations
 
-import numpy as np
 import h3
-
+import numpy as np
 
 
 def box_polygon(lat_min_deg: float, lat_max_deg: float, lon_min_deg: float, lon_max_deg: float):

@@ -1,6 +1,6 @@
 """TR 38.811 path-loss parts, shadow fading, atmospheric absorption and noise from the UE's G/T.
 
-Path loss (dB): PL = FSPL + SF + L_atm + L_scint_other (TR 38.811 eq. 6.6-1, SPEC section 1).
+Path loss (dB): PL = FSPL + SF + L_atm + L_scint_other (TR 38.811 eq. 6.6-1, SYSTEM.md, system model).
 """
 
 from __future__ import annotations

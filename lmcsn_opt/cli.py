@@ -19,7 +19,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 from .config import ConfigError, load_study  # noqa: E402
-from ._memory import return_freed_memory  # noqa: E402
+from .freed_memory import return_freed_memory  # noqa: E402
 from .study_run import Interrupted, check_snapshots, default_snapshots, run_study  # noqa: E402
 
 
@@ -134,7 +134,8 @@ def cmd_report(args) -> int:
     m, study = results.read_run_dir(out)
     try:
         return_freed_memory()
-        files, rows, extras = report.regenerate(out, study, m["scenarios"], m.get("schemes_by_scenario") or m["schemes"],
+        files, rows, extras = report.regenerate(out, study, m["scenarios"],
+                                                m.get("schemes_by_scenario") or m["schemes"],
                                                 m["snapshots_requested"], results=args.results,
                                                 command=_results_command(args, m))
     except FileNotFoundError as exc:
@@ -171,7 +172,7 @@ def cmd_export(args) -> int:
 
 def cmd_solvers(args) -> int:
     from .compare import formulations, suitable_solvers
-    from .formulations.common import SOLVERS, installed_solvers
+    from .solvers import SOLVERS, installed_solvers
 
     have = installed_solvers()
     print(f"{'solver':10s} {'installed':9s} formulations")
@@ -237,7 +238,7 @@ def cmd_compare(args) -> int:
     from pathlib import Path
 
     from . import __version__, compare, runner, store
-    from .formulations.common import SOLVERS, installed_solvers
+    from .solvers import SOLVERS, installed_solvers
 
     study = load_study(args.study)
     cfg = study.scenario(args.scenario)
@@ -347,7 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _Parser(prog="lmcsn", description="LEO mega-constellation network toolkit: physical layer, beam illumination"
                 " and scheduling schemes, KPI tables. `lmcsn command --help` for each command.",
-                formatter_class=_Help, epilog="examples:\n  lmcsn run studies/paper.toml --scenario ue100 --snapshots 3\n"
+                formatter_class=_Help, epilog="examples:\n"
+                "  lmcsn run studies/paper.toml --scenario ue100 --snapshots 3\n"
                 "  lmcsn validate")
     p.add_argument("--version", action="version", version=f"lmcsn {__version__}",
                    help="print the package version and exit")
@@ -377,7 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = _sub(sub, "run", "simulate the user plane and write the KPI tables and figures",
              ["lmcsn run studies/paper.toml --scenario ue100 --snapshots 3 --out runs/paper",
               "lmcsn run studies/paper.toml --scenario ue100 --snapshots 3 --out runs/paper --resume",
-              "lmcsn run studies/opt_vs_heuristics.toml --scenario full_buffer --schemes round_robin,illumination_sca_pf"])
+              "lmcsn run studies/opt_vs_heuristics.toml --scenario full_buffer"
+              " --schemes round_robin,illumination_sca_pf"])
     r.add_argument("study", help=study_help)
     r.add_argument("--scenario", default=None, help="one scenario, or every seed and grid point of a swept one"
                    " (default: all of the study)")
@@ -414,7 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("run_dir", help="a run directory written by `lmcsn run`")
     rp.add_argument("--quiet", action="store_true", help="no KPI table on stdout (default: print it)")
     rp.add_argument("--results", default=None, help="also write the results page (KPIs with 95 %% intervals across"
-                    " seeds, solver table, trade-off figure) to this markdown file, e.g. docs/RESULTS.md (default: none)")
+                    " seeds, solver table, trade-off figure) to this markdown file, e.g. docs/RESULTS.md"
+                    " (default: none)")
     rp.set_defaults(func=cmd_report)
 
     ex = _sub(sub, "export", "write a run's tables (kpis, cells, ues, control_plane, decisions) as CSV or Parquet;"
@@ -428,7 +432,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.set_defaults(func=cmd_export)
 
     c = _sub(sub, "compare", "formulations x solvers on the same snapshots: solvers.csv/md/tex",
-             ["lmcsn compare studies/paper.toml --snapshots 1", "lmcsn compare studies/paper.toml --solvers clarabel,highs"])
+             ["lmcsn compare studies/paper.toml --snapshots 1",
+              "lmcsn compare studies/paper.toml --solvers clarabel,highs"])
     c.add_argument("study", help=study_help)
     c.add_argument("--scenario", default=None, help=scen_help)
     c.add_argument("--formulations", default=None, help="comma-separated formulations (default: all)")
@@ -442,7 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_compare)
 
     cb = _sub(sub, "calibrate", "TR 38.821 single-satellite calibration: coupling loss, SIR, SINR",
-              ["lmcsn calibrate studies/tr38821_sc9.toml", "lmcsn calibrate studies/tr38821_sc10.toml --json --no-figure"])
+              ["lmcsn calibrate studies/tr38821_sc9.toml",
+               "lmcsn calibrate studies/tr38821_sc10.toml --json --no-figure"])
     cb.add_argument("study", help="a calibration study, e.g. studies/tr38821_sc9.toml")
     cb.add_argument("--scenario", default=None, help=scen_help)
     cb.add_argument("--json", action="store_true", help="machine-readable output on stdout (default: a text table)")
@@ -473,7 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from ._memory import keep_freed_memory
+    from .freed_memory import keep_freed_memory
 
     args = build_parser().parse_args(argv)
     keep_freed_memory()

@@ -58,10 +58,10 @@ def _row(cfg, form, solver, k, info: SolveInfo) -> dict:
 def compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int = 150, progress=None,
             verbose: bool | None = None) -> list[dict]:
     """Rows of SOLVER_HEADER. ``verbose``: show the solvers' own output on stdout (True), hide it (False),
-    or leave the setting as it is (None: hidden unless LMCSN_SOLVER_VERBOSE=1; formulations.common)."""
+    or leave the setting as it is (None: hidden unless LMCSN_SOLVER_VERBOSE=1; lmcsn_opt.solvers)."""
     import contextlib
 
-    from .formulations.common import verbose_solvers
+    from .solvers import verbose_solvers
 
     with verbose_solvers(verbose) if verbose is not None else contextlib.nullcontext():
         return _compare(cfg, formulations, solvers, n_snapshots, milp_cells, progress)
@@ -111,7 +111,7 @@ def _compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int, prog
 
 
 def _fmt(v) -> str:
-    from .report import fmt_value as fmt
+    from .tables import fmt_value as fmt
 
     return fmt(v, 6)
 
@@ -147,7 +147,8 @@ def summary(rows) -> list[dict]:
 
 
 def solvers_markdown(rows) -> str:
-    lines = ["# Solver comparison", "", "Per formulation and solver over the snapshots: share of optimal solves, solve time",
+    lines = ["# Solver comparison", "",
+             "Per formulation and solver over the snapshots: share of optimal solves, solve time",
              "(median, p95) and median gap of the feasible (rounded or integer) solution to the bound.", "",
              "| scenario | formulation | solver | solves | success | solve s p50 | solve s p95 | gap p50 | statuses |",
              "|---|---|---|---|---|---|---|---|---|"]

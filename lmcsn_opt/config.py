@@ -15,13 +15,11 @@ import dataclasses
 import datetime as _dt
 import hashlib
 import math
+import re as _re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-
-import re as _re
 
 from .options import ConfigError, allowed_values, option
 from .scheme import import_scheme_modules, registry, scheme_names
@@ -81,7 +79,8 @@ class ConstellationSection:
 @dataclass(frozen=True)
 class TimeSection:
     n_snapshots: int = option(600, "Number of snapshots S.", lo=1, hi=1_000_000)
-    snapshot_s: float = option(10.0, "Snapshot length; topology is frozen inside a snapshot.", "s", lo=0.0, lo_open=True)
+    snapshot_s: float = option(10.0, "Snapshot length; topology is frozen inside a snapshot.", "s", lo=0.0,
+                               lo_open=True)
     slot_s: float = option(0.001, "Slot length inside a snapshot (beam hopping and PF scheduling).", "s",
                          lo=0.0, lo_open=True)
     start_offset_s: float = option(0.0, "Time of snapshot 0 after the epoch.", "s", lo=0.0)
@@ -115,8 +114,8 @@ class RadioSection:
                             choices=("dense_urban", "urban", "suburban_rural"))
     shadow_margin_db: float = option(3.0, "Shadowing margin of the analytical link budget (TR 38.821 Table 6.1.3.3-1).",
                                    "dB", lo=0.0, hi=30.0)
-    elevation_mask_deg: float = option(10.0, "Minimum elevation for a satellite to see (serve or interfere at) a point.",
-                                     "deg", lo=0.0, hi=89.0)
+    elevation_mask_deg: float = option(10.0, "Minimum elevation for a satellite to see (serve or interfere at) a"
+                                     " point.", "deg", lo=0.0, hi=89.0)
     element_pattern: str = option("cos_q", "Array element pattern: cos^q of the off-boresight angle (default q ="
                                 " 1.5, the scan loss of patch elements in a large array, docs/MODEL.md), TR 38.901"
                                 " Table 7.3-1 (a terrestrial sector-panel element), or isotropic.",
@@ -340,8 +339,8 @@ class CalibrationSection:
     ue_temperature_k: float = option(290.0, "UE antenna temperature (handheld: 290 K).", "K", lo=0.0, lo_open=True,
                                    hi=5000.0)
     n_ues: int = option(20000, "UEs dropped uniformly in the serving beams.", lo=10, hi=10_000_000)
-    reference_coupling_loss_db: tuple = option([], "Published coupling loss p5, p50, p95 to compare with (empty: none).",
-                                             "dB", kind="list[float]")
+    reference_coupling_loss_db: tuple = option([], "Published coupling loss p5, p50, p95 to compare with (empty:"
+                                             " none).", "dB", kind="list[float]")
     reference_sir_db: tuple = option([], "Published geometry SIR p5, p50, p95.", "dB", kind="list[float]")
     reference_sinr_db: tuple = option([], "Published geometry SINR p5, p50, p95.", "dB", kind="list[float]")
     reference_source: str = option("", "Where the reference values come from.")
@@ -528,7 +527,8 @@ def _build_section(name: str, cls: type, base, raw: Any, prefix: str):
     updates = {}
     for k, v in raw.items():
         if k not in fields:
-            raise ConfigError(f"{key0}.{_name(k)}", v, "a known key of [" + name + "]: " + (", ".join(fields) or "(none: it takes no keys)"))
+            raise ConfigError(f"{key0}.{_name(k)}", v,
+                              "a known key of [" + name + "]: " + (", ".join(fields) or "(none: it takes no keys)"))
         updates[k] = _check_value(f"{key0}.{k}", v, fields[k].metadata)
     return dataclasses.replace(base, **updates)
 
@@ -548,16 +548,21 @@ def _scheme_options(raw: Any, current: dict, prefix: str) -> dict:
 def _cross_checks(cfg: Config, prefix: str) -> None:
     a, c = cfg.area, cfg.constellation
     if not a.lat_min_deg < a.lat_max_deg:
-        raise ConfigError(f"{prefix}area.lat_max_deg", a.lat_max_deg, f"a number > area.lat_min_deg ({a.lat_min_deg:g})")
+        raise ConfigError(f"{prefix}area.lat_max_deg", a.lat_max_deg,
+                          f"a number > area.lat_min_deg ({a.lat_min_deg:g})")
     if not a.lon_min_deg < a.lon_max_deg:
-        raise ConfigError(f"{prefix}area.lon_max_deg", a.lon_max_deg, f"a number > area.lon_min_deg ({a.lon_min_deg:g})")
+        raise ConfigError(f"{prefix}area.lon_max_deg", a.lon_max_deg,
+                          f"a number > area.lon_min_deg ({a.lon_min_deg:g})")
     if c.phasing > c.planes - 1:
-        raise ConfigError(f"{prefix}constellation.phasing", c.phasing, f"an integer from 0 to planes - 1 ({c.planes - 1})")
+        raise ConfigError(f"{prefix}constellation.phasing", c.phasing,
+                          f"an integer from 0 to planes - 1 ({c.planes - 1})")
     if cfg.time.slot_s > cfg.time.snapshot_s:
-        raise ConfigError(f"{prefix}time.slot_s", cfg.time.slot_s, f"a number <= time.snapshot_s ({cfg.time.snapshot_s:g})")
+        raise ConfigError(f"{prefix}time.slot_s", cfg.time.slot_s,
+                          f"a number <= time.snapshot_s ({cfg.time.snapshot_s:g})")
     if cfg.time.drops * cfg.time.warmup_snapshots >= 2**31:  # warm-up labels stay one 32-bit word (lmcsn_opt.seeds)
         raise ConfigError(f"{prefix}time.drops", cfg.time.drops,
-                          f"an integer with drops x time.warmup_snapshots < 2**31 (warmup_snapshots = {cfg.time.warmup_snapshots})")
+                          f"an integer with drops x time.warmup_snapshots < 2**31"
+                          f" (warmup_snapshots = {cfg.time.warmup_snapshots})")
     if cfg.time.drops > cfg.time.n_snapshots:
         raise ConfigError(f"{prefix}time.drops", cfg.time.drops,
                           f"an integer from 1 to time.n_snapshots ({cfg.time.n_snapshots})")
@@ -577,7 +582,8 @@ def _resolve(raw: dict, base: Config | None, scenario: str, prefix: str) -> Conf
             continue
         if name not in SECTIONS:
             raise ConfigError(f"{prefix}{_name(name)}", sub if not isinstance(sub, dict) else "[table]",
-                              "a known section: " + ", ".join(list(SECTIONS) + ["scheme_options", "scenarios", "sweep"]))
+                              "a known section: " + ", ".join(list(SECTIONS) + ["scheme_options", "scenarios",
+                                                                                "sweep"]))
         updates[name] = _build_section(name, SECTIONS[name], getattr(cfg, name), sub, prefix)
     cfg = dataclasses.replace(cfg, scenario=scenario, **updates)
     _cross_checks(cfg, prefix)

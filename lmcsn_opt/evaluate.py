@@ -23,24 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .inbeam import pf_shares
+from .linkrate import lit_rx_rows, spectral_efficiency
+
 FLOAT = np.float32
 PF_AVG_FLOOR_BPS = 1e-3  # PF averages of long-idle UEs decay towards 0; the floor keeps r / R finite
-
-
-def spectral_efficiency(sinr_lin, cfg) -> np.ndarray:
-    """Spectral efficiency (bit/s/Hz) from linear SINR.
-
-    tr36942_shannon: TR 36.942 Annex A.2: 0 below SINR_min; alpha log2(1 + SINR), capped at SE_max
-    (DL defaults alpha 0.6, SINR_min -10 dB, SE_max 4.4 bit/s/Hz, Table A.2.1.1-1).
-    shannon: log2(1 + SINR).
-    """
-    up = cfg.user_plane
-    sinr = np.asarray(sinr_lin, dtype=float)
-    se = np.log2(1.0 + np.maximum(sinr, 0.0))
-    if up.rate_model == "shannon":
-        return se
-    se = np.minimum(up.shannon_alpha * se, up.max_spectral_efficiency_bps_per_hz)
-    return np.where(sinr >= 10 ** (up.sinr_min_db / 10), se, 0.0)
 
 
 @dataclass(frozen=True)
@@ -52,14 +39,6 @@ class FrameRadio:
     lit_share: np.ndarray  # [cell] share of frame slots in which the cell is lit
     energy_j: float  # RF energy of the beams lit on target cells over the snapshot
     beam_slots: int  # (slot, beam) pairs lit on target cells in one frame
-
-
-def lit_rx_rows(snap, links: np.ndarray) -> np.ndarray:
-    """Dense float32 [len(links), cell] received SNR of ``links`` at every target cell centre: computed
-    for these links only (Snapshot.rx_rows), or taken from a precomputed rx_snr (toy snapshots)."""
-    if hasattr(snap, "rx_rows"):
-        return snap.rx_rows(links)
-    return snap.rx_snr[links].toarray()
 
 
 def frame_radio(snap, decision) -> FrameRadio:
@@ -240,8 +219,6 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
     events = up.pf_implementation == "event" or (fb_all and up.pf_implementation == "event_full_buffer")
     shares = None
     if decision.in_beam == "bandwidth_pf":  # static band shares; when they fail (recorded), the PF slot loop
-        from .formulations.bandwidth import pf_shares
-
         shares, _ = pf_shares(a_cell, solver=decision.in_beam_solver)
         events = False
     if shares is not None:

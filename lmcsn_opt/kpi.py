@@ -195,10 +195,10 @@ def unmet_capacity(recs) -> np.ndarray:
     """Required minus offered rate per cell (Mbit/s, >= 0); samples over cells x snapshots
     (nan under full buffer, where the requirement is unbounded)."""
     req, off = _cat(recs, "cell_required_bps"), _cat(recs, "cell_offered_bps")
-    return np.where(np.isinf(req), np.nan, _unmet_bps(req, off) / 1e6)
+    return np.where(np.isinf(req), np.nan, unmet_bps(req, off) / 1e6)
 
 
-def _unmet_bps(req, off):
+def unmet_bps(req, off):
     """max(required - offered, 0), with float round-off (< 1e-9 of the requirement) set to 0."""
     d = np.maximum(np.asarray(req) - np.asarray(off), 0.0)
     with np.errstate(invalid="ignore"):
@@ -208,7 +208,7 @@ def _unmet_bps(req, off):
 def unmet_capacity_total(recs) -> np.ndarray:
     """Required minus offered rate summed over the target cells (Mbit/s); one sample per snapshot."""
     return np.array([np.nan if np.isinf(r.cell_required_bps).any() else
-                     _unmet_bps(r.cell_required_bps, r.cell_offered_bps).sum() / 1e6 for r in recs])
+                     unmet_bps(r.cell_required_bps, r.cell_offered_bps).sum() / 1e6 for r in recs])
 
 
 def dropped_traffic_ratio(recs, snapshot_s: float) -> np.ndarray:

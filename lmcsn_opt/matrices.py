@@ -34,8 +34,8 @@ from .config import Config, Study, load_study
 from .options import ConfigError
 from .snapshot import Snapshot
 
-__all__ = ["MATRICES", "PARQUET_HINT", "SnapshotMatrices", "matrices_of", "parquet_modules", "read_snapshot", "scenario_config", "snapshots",
-           "write_snapshot"]
+__all__ = ["MATRICES", "PARQUET_HINT", "SnapshotMatrices", "matrices_of", "parquet_modules", "read_snapshot",
+           "scenario_config", "snapshots", "write_snapshot"]
 
 MATRICES = ("gain_lin", "rx_snr_lin", "coupling_lin")
 PARQUET_HINT = "pip install 'lmcsn-opt[parquet]'"

@@ -6,7 +6,7 @@ code allocates (their dtypes and how many of them are alive together), plus a me
 process (Python, numpy, scipy, h3, numba's kernels, HiGHS, cvxpy when a formulation runs, matplotlib for
 the report). docs/PERFORMANCE.md, "Memory estimate", holds it against measured peaks.
 
-What is counted, per process of a run (runner.run_local / pipeline.run_groups):
+What is counted, per process of a run (pipeline.run_local / pipeline.run_groups):
 - building one snapshot (snapshot.build_snapshot): the look angles of the candidate satellites toward every
   target cell, the full-ring distance matrix [target satellite, satellite], the nearest-satellite search
   of the margin cells [satellite, margin cell] (and numpy's contiguous copy for argmax along axis 0), the
@@ -23,7 +23,7 @@ What is counted, per process of a run (runner.run_local / pipeline.run_groups):
 
 The peak of the run is the larger of the simulation (every process at its own peak) and the report. A
 process's peak is what it holds for the whole run plus the largest of its transients (a chain's setup, a
-snapshot build, a scheme's step): the CLI keeps freed memory in the process (_memory.keep_freed_memory), and
+snapshot build, a scheme's step): the CLI keeps freed memory in the process (freed_memory.keep_freed_memory), and
 later allocations reuse it. The memory counted is anonymous memory (heap, shared-memory slots; a page
 shared by k processes counts 1/k in each), what a run takes from MemAvailable; peak_memory measures it.
 GB here is 10^9 bytes.
@@ -439,7 +439,7 @@ def estimate_study(study, names: list, schemes: list, workers: int = 1, n_snapsh
     keys = {s: _keys(cfgs[s], cnt[s]) for s in names}
     cvx = BASE_CVXPY if any(uses_cvxpy(x) for s in names for x in per[s]) else 0.0
     fixed = keys[names[0]]["fixed"]
-    groups: dict = {}  # scenarios sharing a physical layer share its snapshots (runner.run_local)
+    groups: dict = {}  # scenarios sharing a physical layer share its snapshots (pipeline.run_local)
     for s in names:
         groups.setdefault((runner.physical_key(cfgs[s]), n_of(s)), []).append(s)
     groups = list(groups.values())

@@ -1,6 +1,6 @@
 """Control plane: SSB broadcast plan, attachment, random access and handover, per snapshot.
 
-Two control-plane schemes (SPEC section 4):
+Two control-plane schemes (SYSTEM.md, reference study):
 - ``nearest``: each broadcast cell's SSB comes from its nearest (highest-elevation) satellite, and each
   service cell is served by its nearest satellite; when that satellite changes between snapshots, the
   connected UEs of the cell hand over at the start of the snapshot (break before make) by random access
@@ -462,7 +462,7 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
                 was = (pc == tgt[:, None]).any(axis=1)
                 # a target the UE could not measure before the loss (it did not provide the cell's SSB in the
                 # previous snapshot: both candidates stop serving): the UE waits for the next snapshot, measures
-                # the target there and hands over after the time-to-trigger (SPEC section 6)
+                # the target there and hands over after the time-to-trigger (SYSTEM.md, published figures)
                 cur_role = np.argmax(cell_prov[c] == tgt[:, None], axis=1)
                 sinr_now = plan.sinr_lin[c, cur_role]
                 sinr_t = np.where(was, prev.sinr_lin[c, role], sinr_now)
@@ -505,8 +505,8 @@ def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState
         ev_code.append(code)
         ev_cell.append(c)
         ev_off.append(ia_t - t_k)
-    rec = CpRecord(index=k, ra_attempts=ra_att, ra_success=ra_ok, ho_total=ho_tot, ho_failed=ho_fail, ho_failed_a4=ho_fail_a4,
-                   interruption_s=interruption, ho_exec_s=exec_s, access_latency_s=lat,
+    rec = CpRecord(index=k, ra_attempts=ra_att, ra_success=ra_ok, ho_total=ho_tot, ho_failed=ho_fail,
+                   ho_failed_a4=ho_fail_a4, interruption_s=interruption, ho_exec_s=exec_s, access_latency_s=lat,
                    event_code=np.concatenate(ev_code or [np.zeros(0)]).astype(np.uint8),
                    event_cell=np.concatenate(ev_cell or [np.zeros(0)]).astype(np.int32),
                    event_offset_s=np.concatenate(ev_off or [np.zeros(0)]).astype(np.float32))

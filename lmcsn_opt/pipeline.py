@@ -6,7 +6,8 @@ process and (b) splitting the schemes of the scenarios that share that physical 
 that run side by side. A snapshot (about 12 MB for the reference study; the link gains are computed
 by each consumer for the links it lights) is built once and placed in a ring of shared-memory slots;
 every consumer maps the slot read-only (no copy, no pickling of the arrays: pickle protocol 5 with
-out-of-band buffers; only a small skeleton travels through a queue) and releases it when its chains are done with the snapshot. The
+out-of-band buffers; only a small skeleton travels through a queue) and releases it when its chains are done
+with the snapshot. The
 slots are reused, so their pages are faulted in once per process, not once per snapshot.
 
 Results are those of the in-process run: each scheme keeps its own state, every random draw comes
@@ -32,13 +33,19 @@ from pathlib import Path
 
 import numpy as np
 
+from . import orbits, snapshot
+from .config import load_study
+from .freed_memory import keep_freed_memory
+from .runner import Progress, StoredChain, chain_units, physical_key, run_in_process, schemes_of, step_chains
+
 N_SLOTS = 3  # the producer may run two snapshots ahead of the slowest consumer
 EXTRA_PROCS = 2  # chain processes beyond the worker count: they wait for each other and the producer
 PRIORITY_AFTER, LIGHT_SHARE, LIGHT_NICE = 3, 0.7, 10  # see _lower_light_chains
 DEAD_GRACE_S = 5.0  # a child seen dead without its "done" fails the group after this long
 _ALIGN = 64
 _POLL_S = 1.0  # children check every second that the parent still lives
-STOP = threading.Event()  # set when a run stops: every group's monitor (a thread when groups run at once) stops its children
+# set when a run stops: every group's monitor (a thread when groups run at once) stops its children
+STOP = threading.Event()
 
 
 class _Pickler(pickle.Pickler):
@@ -143,9 +150,6 @@ def _child_signals() -> None:
 
 
 def _producer(study_path, scenario, n, feeds, releases, control, status, n_slots, prefix=None):
-    from . import orbits, snapshot
-    from ._memory import keep_freed_memory
-    from .config import load_study
 
     _child_signals()
     try:
@@ -203,8 +207,6 @@ def _producer(study_path, scenario, n, feeds, releases, control, status, n_slots
 def _consumer(cid, study_path, units, n, out_dir, resume, checkpoint_every, feed, releases, status):
     from multiprocessing import shared_memory
 
-    from ._memory import keep_freed_memory
-    from .runner import StoredChain, step_chains
 
     _child_signals()
     try:
@@ -248,7 +250,6 @@ def split_units(study, members: list, scheme_names: list, n_procs: int) -> list[
     """The chains of a group (runner.chain_units of each scenario), spread over at most ``n_procs``
     consumer processes; when there are more chains than processes, largest first (weight: UEs per
     cell) onto the least loaded process."""
-    from .runner import chain_units, schemes_of
 
     units = []
     for s in members:
@@ -288,8 +289,6 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
     """One physical-layer group: a producer and its consumer processes. Returns the chains' results
     (plus the producer's timings under the chain name "<scenarios>/snapshots"). A failing or killed
     child stops the whole group with a RuntimeError naming it."""
-    from .config import load_study
-    from .runner import Progress
 
     study = load_study(study_path)
     procs_units = split_units(study, members, scheme_names, n_procs)
@@ -374,7 +373,8 @@ def run_group(study_path, members, scheme_names, n, out_dir, resume, checkpoint_
                 break
             if kind == "slot":
                 slot_names.add(payload)
-        _unlink(slot_names | named_slots(prefix))  # left by a failed or terminated producer (a finished one unlinked them)
+        # left by a failed or terminated producer (a finished one unlinked them)
+        _unlink(slot_names | named_slots(prefix))
     results.append({"scenario": members[0], "chain": ",".join(members) + "/snapshots", "start": min(starts.values()),
                     "recomputed": [], "timings": prod})
     return results
@@ -403,8 +403,6 @@ def run_groups(study_path, groups, scheme_names, n_snapshots, out_dir, resume, c
                workers) -> list:
     """The physical-layer groups of a run: as many at a time as ``workers`` can keep busy (each gets an
     equal share of the workers, plus EXTRA_PROCS chain processes), the rest one after another."""
-    from .config import load_study
-    from .runner import chain_units, schemes_of
 
     study = load_study(study_path)
     n_chains = max(sum(len(chain_units(study.scenario(s), schemes_of(scheme_names, s))) for s in g) for g in groups)
@@ -427,3 +425,27 @@ def run_groups(study_path, groups, scheme_names, n_snapshots, out_dir, resume, c
             for f in futures:
                 f.cancel()
             raise
+
+
+def run_local(study_path: str, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str,
+              resume: bool = False, checkpoint_every: int = 10, quiet: bool = False, workers: int = 1) -> list:
+    """Simulate the scenarios into the run store on this machine. Scenarios are grouped by physical
+    layer (physical_key): each snapshot of a group is built once and shared by all its scenarios and
+    schemes. With one worker everything runs in this process; with more, each group runs as one
+    producer process (builds the snapshots into shared memory) and up to ``workers`` consumer processes
+    (run_group). Returns one result dict per chain."""
+    keep_freed_memory()
+    study = load_study(study_path)
+    groups: dict = {}
+    for s in scenarios:
+        groups.setdefault((physical_key(study.scenario(s)), n_snapshots[s]), []).append(s)
+    if workers > 1:
+        return run_groups(study_path, list(groups.values()), scheme_names, n_snapshots, out_dir, resume,
+                                   checkpoint_every, quiet, workers)
+    done = []
+    for members in groups.values():
+        n = n_snapshots[members[0]]
+        chains = [StoredChain(study_path, s, schemes_of(scheme_names, s), list(study.scenario(s).schemes.control_plane),
+                              n, out_dir, resume, checkpoint_every) for s in members]
+        done += run_in_process(chains, n, ",".join(members), quiet)
+    return done

@@ -5,7 +5,7 @@ confidence intervals across seeds, the solver table, and the area-traffic-capaci
 
 Statistic per KPI: the one the KPI's requirement is stated on (ITU-R M.2410 / M.2412: area traffic
 capacity and experienced rate at the median and the 5th percentile), ``STAT`` below; each cell of a table
-is the mean of that statistic over the seeds with its Student-t 95 % interval (report.t_interval, as
+is the mean of that statistic over the seeds with its Student-t 95 % interval (tables.t_interval, as
 kpis.csv's ci_low/ci_high).
 """
 
@@ -16,13 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from . import kpi
-from .report import KPI_LABELS, fmt_value, pyplot, save_figure, t_interval
+from .figures import pyplot, save_figure
 from .store import atomic_write_text
+from .tables import KPI_LABELS, STAT, fmt_value, t_interval
 
 # (statistic, label) per KPI; any other KPI: its p50
-STAT = {"area_traffic_capacity": "p50", "user_experienced_data_rate": "p5", "unmet_capacity": "mean",
-        "unmet_capacity_total": "mean", "dropped_traffic_ratio": "mean", "energy_efficiency": "mean", "service_availability": "mean",
-        "peak_data_rate": "p95", "user_plane_latency": "p50", "spectral_efficiency": "p50"}
 FIGURE = "atc_vs_p5_user_rate.png"
 
 
@@ -112,8 +110,8 @@ def results_markdown(rows: list[dict], solve_rows: list[dict], command: str, fig
         lines.append("")
     st = solver_table(solve_rows)
     if st:
-        lines += ["## Solvers", "", "Every formulation solve of the run (all seeds and snapshots): statuses, and medians"
-                  " of the rounded frame's objective, the relaxation's value (bound), the gap between them"
+        lines += ["## Solvers", "", "Every formulation solve of the run (all seeds and snapshots): statuses, and"
+                  " medians of the rounded frame's objective, the relaxation's value (bound), the gap between them"
                   " ((bound - objective) / |bound|, also its maximum), the time of the scheme's decide per snapshot"
                   " and of its stages (building the instance, compile, solve, rounding, polish; 0 where a scheme"
                   " does not time a stage apart), and SCA rounds.", "",
@@ -122,14 +120,16 @@ def results_markdown(rows: list[dict], solve_rows: list[dict], command: str, fig
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in st:
             lines.append(f"| {r['scenario']} | {r['scheme']} | {r['solver']} | {r['solves']} | {r['statuses']} |"
-                         f" {fmt_value(r['objective'])} | {fmt_value(r['bound'])} | {fmt_value(r['gap_p50'])} | {fmt_value(r['gap_max'])} |"
-                         f" {fmt_value(r['decide_s'])} | {fmt_value(r['build_s'])} | {fmt_value(r['compile_s'])} | {fmt_value(r['solve_s'])} |"
+                         f" {fmt_value(r['objective'])} | {fmt_value(r['bound'])} | {fmt_value(r['gap_p50'])} |"
+                         f" {fmt_value(r['gap_max'])} |"
+                         f" {fmt_value(r['decide_s'])} | {fmt_value(r['build_s'])} | {fmt_value(r['compile_s'])} |"
+                         f" {fmt_value(r['solve_s'])} |"
                          f" {fmt_value(r['rounding_s'])} | {fmt_value(r['polish_s'])} | {fmt_value(r['rounds'])} |")
         lines.append("")
     if figure:
         lines += ["## Trade-off", "", f"![area traffic capacity against 5th-percentile user rate]({figure})", "",
-                  "One point per scheme and scenario: area traffic capacity (p50, full buffer) against the 5th-percentile"
-                  " user experienced data rate, each with its 95 % interval across seeds.", ""]
+                  "One point per scheme and scenario: area traffic capacity (p50, full buffer) against the"
+                  " 5th-percentile user experienced data rate, each with its 95 % interval across seeds.", ""]
     return "\n".join(lines)
 
 
@@ -460,7 +460,7 @@ class RunTables:
                         lat_deg=sc.cell_lat_deg, lon_deg=sc.cell_lon_deg, area_m2=sc.cell_area_m2, hotspot=hot,
                         n_asset=r.n_asset, lit_share=r.lit_share, required_bps=req, offered_bps=off,
                         capacity_bps=np.full(nc, np.nan) if r.cell_capacity_bps is None else r.cell_capacity_bps,
-                        unmet_bps=np.where(np.isinf(req), np.nan, kpi._unmet_bps(req, off)),
+                        unmet_bps=np.where(np.isinf(req), np.nan, kpi.unmet_bps(req, off)),
                         dropped_bits=np.full(nc, np.nan) if r.cell_dropped_bits is None else r.cell_dropped_bits,
                         queued_bits=np.full(nc, np.nan) if r.cell_queued_bits is None else r.cell_queued_bits,
                         serving_sat=np.full(nc, -1) if r.serving_sat is None else r.serving_sat,
@@ -566,9 +566,8 @@ def open_run(path, scenarios: list | None = None, schemes: list | None = None) -
     tables built from the records (kpis and decisions are the run's files as they are). ConfigError
     (key RUN_DIR) for a directory that is not a complete run of its study.toml; ImportError naming the
     extra when pandas is missing."""
-    import json
 
-    from .config import ConfigError, load_study
+    from .config import ConfigError
 
     _pandas()
     out = Path(path)

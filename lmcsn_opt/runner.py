@@ -365,7 +365,8 @@ class StoredChain:
                 # checkpoints are closer than the up to 3 snapshots by which chains of other processes may
                 # differ (pipeline.N_SLOTS), so that the schemes of a scenario keep one index in common
                 keep = 1 + -(-3 // self.checkpoint_every)
-                for old in sorted(store.checkpoint_path(self.out_dir, self.scenario, x, 0).parent.glob("*.pkl"))[:-keep]:
+                for old in sorted(
+                        store.checkpoint_path(self.out_dir, self.scenario, x, 0).parent.glob("*.pkl"))[:-keep]:
                     old.unlink(missing_ok=True)
 
     def result(self) -> dict:
@@ -417,7 +418,7 @@ def step_chains(chains: list, k: int, snap) -> None:
             c.step(k, snap if c is chains[0] else dataclasses.replace(snap, scene=c.scene))
 
 
-def _run_in_process(chains: list, n: int, label: str, quiet: bool) -> list:
+def run_in_process(chains: list, n: int, label: str, quiet: bool) -> list:
     """Chains of one physical layer in this process: each snapshot built once, stepped through all."""
     k0 = min(c.start for c in chains)
     prog = Progress(n - k0, label, quiet)
@@ -438,11 +439,11 @@ def run_chain(study_path: str, scenario: str, up: list, cp: list, n_snapshots: i
               resume: bool = False, checkpoint_every: int = 10, quiet: bool = False) -> dict:
     """Simulate some schemes of one scenario into the run store, building its own snapshots: the unit
     of work of the Dask backend, which needs no shared memory between workers."""
-    from ._memory import keep_freed_memory
+    from .freed_memory import keep_freed_memory
 
     keep_freed_memory()
     chain = StoredChain(study_path, scenario, up, cp, n_snapshots, out_dir, resume, checkpoint_every)
-    return _run_in_process([chain], n_snapshots, chain.name, quiet)[0]
+    return run_in_process([chain], n_snapshots, chain.name, quiet)[0]
 
 
 def dask_jobs(study, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str, resume: bool,
@@ -468,35 +469,6 @@ def physical_key(cfg) -> str:
     parts = (cfg.study.seed, cfg.study.epoch_utc, cfg.constellation, cfg.time, cfg.radio, cfg.service_beams,
              cfg.broadcast_beams, cfg.area, cfg.cells, cfg.user_plane)
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
-
-
-def run_local(study_path: str, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str,
-              resume: bool = False, checkpoint_every: int = 10, quiet: bool = False, workers: int = 1) -> list:
-    """Simulate the scenarios into the run store on this machine. Scenarios are grouped by physical
-    layer (physical_key): each snapshot of a group is built once and shared by all its scenarios and
-    schemes. With one worker everything runs in this process; with more, each group runs as one
-    producer process (builds the snapshots into shared memory) and up to ``workers`` consumer processes
-    (pipeline.run_group). Returns one result dict per chain."""
-    from ._memory import keep_freed_memory
-    from .config import load_study
-
-    keep_freed_memory()
-    study = load_study(study_path)
-    groups: dict = {}
-    for s in scenarios:
-        groups.setdefault((physical_key(study.scenario(s)), n_snapshots[s]), []).append(s)
-    if workers > 1:
-        from . import pipeline
-
-        return pipeline.run_groups(study_path, list(groups.values()), scheme_names, n_snapshots, out_dir, resume,
-                                   checkpoint_every, quiet, workers)
-    done = []
-    for members in groups.values():
-        n = n_snapshots[members[0]]
-        chains = [StoredChain(study_path, s, schemes_of(scheme_names, s), list(study.scenario(s).schemes.control_plane),
-                              n, out_dir, resume, checkpoint_every) for s in members]
-        done += _run_in_process(chains, n, ",".join(members), quiet)
-    return done
 
 
 def _load_records(store, out_dir, scenario, scheme_name, cls, n):

@@ -24,9 +24,9 @@ import scipy.sparse as sp
 
 from . import cells as cellmod
 from . import channel, geometry, seeds
-from .options import ConfigError
 from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines
 from .constants import db_to_lin
+from .options import ConfigError
 
 FLOAT = np.float32  # gains, SNRs and angles are stored in float32 (7 significant digits suffice)
 

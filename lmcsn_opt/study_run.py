@@ -2,7 +2,7 @@
 
 ``run_study`` checks everything before anything is written (scenarios, schemes, snapshot counts, workers,
 the memory estimate, the run directory), writes the manifest ("complete": false until the report is
-written), simulates through the local executor (runner.run_local: one process or the process pipeline)
+written), simulates through the local executor (pipeline.run_local: one process or the process pipeline)
 or Dask (runner.run_dask), regenerates the tables, figures and optional results page (report.regenerate),
 and marks the manifest complete. Errors are ConfigErrors whose key is the `lmcsn run` option.
 """
@@ -19,13 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, memcheck, orbits, report, runner, snapshot, store, traffic
-from ._memory import return_freed_memory
+from . import __version__, memcheck, orbits, pipeline, report, runner, snapshot, store, traffic
 from .config import Study, load_study
-from .formulations.common import verbose_solvers
+from .freed_memory import return_freed_memory
 from .options import ConfigError
 from .runner import all_schemes
 from .scheme import scheme_names
+from .solvers import verbose_solvers
 
 __all__ = ["Interrupted", "check_snapshots", "default_snapshots", "note_short_study", "prepare_run_dir",
            "run_study", "user_plane_schemes"]
@@ -53,7 +53,8 @@ def note_short_study(study, names, n: dict, quiet: bool) -> None:
         if n[name] * cfg.time.snapshot_s < period and cfg.time.drops == 1:
             # drops suggested: no more warm-up snapshots than measured ones (docs/MODEL.md, "Drops")
             drops = min(n[name], max(2, n[name] // max(traffic.warmup_snapshots(cfg), 1)))
-            short.append((name, n[name], n[name] * cfg.time.snapshot_s, period, int(np.ceil(period / cfg.time.snapshot_s)),
+            short.append((name, n[name], n[name] * cfg.time.snapshot_s, period,
+                          int(np.ceil(period / cfg.time.snapshot_s)),
                           drops))
     if short and not quiet:
         name, k, dur, period, need, drops = short[0]
@@ -99,11 +100,13 @@ def prepare_run_dir(out: Path, study: Study, names: list, schemes, n: dict, resu
             old = {}
     if resume:
         if old is None:
-            raise ConfigError("--resume", str(out), "a run directory with a manifest.json (start the run without --resume)")
+            raise ConfigError("--resume", str(out),
+                              "a run directory with a manifest.json (start the run without --resume)")
         if not old:
             raise ConfigError("--resume", str(out), "a run directory with a readable manifest.json")
         if old.get("study_sha256") != study.sha256:
-            raise ConfigError("--resume", str(out), "a run of the same study: the study file changed since the run began")
+            raise ConfigError("--resume", str(out),
+                              "a run of the same study: the study file changed since the run began")
         same = (old.get("schemes") == all_schemes(schemes) and old.get("schemes_by_scenario") == (
             schemes if isinstance(schemes, dict) else None))
         if not same or old.get("scenarios") != names or old.get("snapshots_requested") != n:
@@ -250,7 +253,7 @@ def run_study(study: Study | str | Path, scenario: str | list | None = None, sch
                 done = runner.run_dask(str(study_copy), names, schemes, n, str(out), bool(resume), checkpoint_every,
                                        quiet, scheduler, workers, connect_timeout_s=connect_timeout_s)
             else:
-                done = runner.run_local(str(study_copy), names, schemes, n, str(out), bool(resume), checkpoint_every,
+                done = pipeline.run_local(str(study_copy), names, schemes, n, str(out), bool(resume), checkpoint_every,
                                         quiet, workers)
     except (Interrupted, KeyboardInterrupt) as exc:
         name = exc.name if isinstance(exc, Interrupted) else "SIGINT"

@@ -123,8 +123,8 @@ class TrafficState:
 
 
 def warmup_snapshots(cfg) -> int:
-    """Warm-up snapshots run before each drop (snapshot 0 with one drop): time.warmup_snapshots, none under full buffer (no queue to
-    fill; the PF averages forget their start within user_plane.pf_time_constant_slots)."""
+    """Warm-up snapshots run before each drop (snapshot 0 with one drop): time.warmup_snapshots, none under full
+    buffer (no queue to fill; the PF averages forget their start within user_plane.pf_time_constant_slots)."""
     return 0 if cfg.traffic.model == "full_buffer" else cfg.time.warmup_snapshots
 
 
@@ -223,7 +223,8 @@ def required_bits(cfg, ues: Ues, state: TrafficState, index: int, t0_s: float) -
         bits = state.backlog_bits + arrived
     else:
         m = due > 0
-        q = (np.concatenate([state.q_ue, s_ue[m]]), np.concatenate([state.q_deadline_s, s_end[m] + t.session_timeout_s]),
+        q = (np.concatenate([state.q_ue, s_ue[m]]),
+             np.concatenate([state.q_deadline_s, s_end[m] + t.session_timeout_s]),
              np.concatenate([state.q_bits, due[m]]))
         bits = np.bincount(q[0], weights=q[2], minlength=ues.n)
     return bits, TrafficState(state.backlog_bits, s_ue[keep], s_end[keep], s_rate[keep], *q, arrived_bits=arrived,

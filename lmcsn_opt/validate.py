@@ -1,7 +1,7 @@
 """`lmcsn validate`: every published number the project reproduces, beside ours, with pass/fail.
 
 The checks (docs/VALIDATION.md has the table, the sources and how each is regenerated):
-- the source's constellation KPIs on the reference study (SPEC section 6): N-asset coverage 7 / 9 / 11
+- the source's constellation KPIs on the reference study (SYSTEM.md, published figures): N-asset coverage 7 / 9 / 11
   (+-1 satellite each) and service availability p50 0.37 (+-0.03; p5 / p95 0.36 / 0.39 reported beside
   ours), round robin, scenario ue100;
 - the source's reading of service availability: mean lit share = target satellites x B / cells;
@@ -99,12 +99,12 @@ def reference_checks(n_snapshots: int, study: str | Path = PAPER, quiet: bool = 
     na = kpi.summarise(kpi.n_asset_coverage(recs))
     ok = all(abs(na[k] - v) <= 1 for k, v in zip(("p5", "p50", "p95"), (7, 9, 11)))
     out.append(Check("N-asset coverage p5 / p50 / p95 (satellites, SNR > -6 dB)", "7 / 9 / 11",
-                     _triple([na["p5"], na["p50"], na["p95"]]), "+-1 each", "SPEC section 6 (the source)", run_cmd, ok))
+                     _triple([na["p5"], na["p50"], na["p95"]]), "+-1 each", "the source (SYSTEM.md)", run_cmd, ok))
     sa = kpi.summarise(kpi.service_availability(recs))
     out.append(Check("service availability p50, round robin", "0.37", _fmt(sa["p50"]), "+-0.03",
-                     "SPEC section 6 (the source)", run_cmd, abs(sa["p50"] - 0.37) <= 0.03 + 1e-9))
+                     "the source (SYSTEM.md)", run_cmd, abs(sa["p50"] - 0.37) <= 0.03 + 1e-9))
     out.append(Check("service availability p5 / p95, round robin", "0.36 / 0.39", _triple([sa["p5"], sa["p95"]]),
-                     "-", "SPEC section 6 (the source); the spread follows the target-satellite count per snapshot"
+                     "-", "the source (SYSTEM.md); the spread follows the target-satellite count per snapshot"
                      " (docs/VALIDATION.md)", run_cmd, None))
     # the source's reading, per snapshot: mean lit share = target satellites x B / cells
     scene = res.scene
@@ -117,14 +117,15 @@ def reference_checks(n_snapshots: int, study: str | Path = PAPER, quiet: bool = 
         n_target = snapshot.sets_for(scene, eph.r_ecef_m[r.index]).target.size
         dev = max(dev, abs(float(np.mean(r.lit_share)) - n_target * B / scene.n_cells))
     out.append(Check("mean service availability = target satellites x 50 / 2349, every snapshot",
-                     "identity", f"max deviation {dev:.1e}", "1e-9", "SPEC section 6 (how to read it)", cmd, dev <= 1e-9))
+                     "identity", f"max deviation {dev:.1e}", "1e-9", "the source (SYSTEM.md), how to read it", cmd,
+                     dev <= 1e-9))
     # issue 16: the required rate is the sessions' arrivals, so over the area it is their offered load
     t = cfg.traffic
     load_bps = float(res.ues.n) * t.packet_size_mbyte * 8e6 / t.session_interarrival_s
     req_bps = float(np.mean([np.sum(r.cell_required_bps) for r in recs]))
     out.append(Check("required rate over the target area = offered load of the sessions, N_UE x 4 Mbit / 300 s"
                      " (Gbit/s)", f"{load_bps / 1e9:.3f}", f"{req_bps / 1e9:.3f}", "2 %",
-                     "SPEC section 4 (traffic); required = arrivals (docs/KPIS.md)", run_cmd,
+                     "SYSTEM.md, reference study (traffic); required = arrivals (docs/KPIS.md)", run_cmd,
                      abs(req_bps / load_bps - 1) <= 0.02))
     area = scene.target_area_m2
     atc = kpi.area_traffic_capacity(recs, area)

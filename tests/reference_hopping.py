@@ -3,7 +3,7 @@ the oracle that hopping.cyclic_frame (kernels.cyclic_slots) is held against bit 
 
 import numpy as np
 
-from lmcsn_opt.baselines.hopping import neighbours, aim_colours, avoids
+from lmcsn_opt.baselines.hopping import aim_colours, avoids, neighbours
 
 
 def cyclic_frame_reference(snap, links: np.ndarray, n_slots: int, avoidance: str, offset: int = 0,

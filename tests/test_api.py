@@ -10,10 +10,10 @@ from pathlib import Path
 import h3
 import numpy as np
 import pytest
+from toys import small_paper_study
 
 import lmcsn_opt
 from lmcsn_opt import matrices
-from toys import small_paper_study
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,8 +1,8 @@
 """H3 cells of the target area: counts, true areas, rings, sample points, hotspots."""
 
+import h3
 import numpy as np
 import pytest
-import h3
 
 from lmcsn_opt import cells
 
@@ -12,7 +12,7 @@ R_AUTHALIC_KM = 6371.007180918475  # H3's Earth radius (authalic sphere, h3 cons
 
 @pytest.mark.parametrize("res, count", [(3, 335), (4, 2349)])
 def test_target_area_cell_counts(res, count):
-    # H3 v4 polygon_to_cells, centre containment, box 90-110 E / 25-45 N (DESIGN.md, measured)
+    # H3 v4 polygon_to_cells, centre containment, box 90-110 E / 25-45 N (measured with h3 4.x)
     assert cells.tile_box(*BOX, res).size == count
 
 

@@ -157,7 +157,7 @@ def test_geometry_json(geometry_json):
         assert set(s) == {"time_s", "target_satellites", "interfering_satellites", "n_asset_coverage"}
         assert s["time_s"] == 10.0 * i  # paper.toml: time.snapshot_s = 10, start_offset_s = 0
         assert isinstance(s["target_satellites"], int) and isinstance(s["interfering_satellites"], int)
-        # SPEC 3 step 4: interfering set contains the target set and the ring around it
+        # SYSTEM.md, method item 4: interfering set contains the target set and the ring around it
         assert s["interfering_satellites"] > s["target_satellites"] > 0
         # a 60 x 30 constellation: no snapshot can exceed 1800 satellites
         assert s["interfering_satellites"] <= 1800
@@ -268,7 +268,8 @@ def test_link_budget_text():
 
 
 def test_link_budget_tr38821_leo600_s_band(tmp_path):
-    p = study_copy(tmp_path, ("altitude_km = 508.0", "altitude_km = 600.0"), ("carrier_ghz = 3.65", "carrier_ghz = 2.0"))
+    p = study_copy(tmp_path, ("altitude_km = 508.0", "altitude_km = 600.0"),
+                   ("carrier_ghz = 3.65", "carrier_ghz = 2.0"))
     lb = link_budget(str(p), "--elevation-deg", "30")
     # TR 38.811 eq. 6.6-3 / TR 38.821 Table 6.1.3.3-1 (LEO-600, S-band, 30 deg): slant range 1075.1 km
     assert lb["slant_range_km"] == pytest.approx(1075.1, abs=0.1)

@@ -40,7 +40,8 @@ def _check(exc: ConfigError, key: str, value_text: str, allowed_parts: tuple[str
 BAD = [
     # --- unknown top-level section (as a table and as a plain value)
     ("unknown-section-table", "[foo]\nbar = 1\n", "foo", "'[table]'",
-     ("a known section: study, constellation, time, radio", "schemes, user_plane, kpi, mobility, calibration, scheme_options, scenarios")),
+     ("a known section: study, constellation, time, radio",
+      "schemes, user_plane, kpi, mobility, calibration, scheme_options, scenarios")),
     ("unknown-section-value", "foo = 3\n", "foo", "3", ("a known section:",)),
     ("section-typo", "[constelation]\nplanes = 60\n", "constelation", "'[table]'", ("a known section:",)),
     # --- unknown key inside a section
@@ -337,44 +338,44 @@ def test_study_sha256_tracks_the_text():
 def test_paper_study_matches_reference_table():
     """studies/paper.toml holds every value of the reference table (SYSTEM.md, reference study)."""
     study = load_study(PAPER)
-    assert set(study.scenarios) == {"ue100", "ue300"}  # SPEC 4: 100 or 300 UEs per non-hotspot cell
+    assert set(study.scenarios) == {"ue100", "ue300"}  # SYSTEM.md, reference study: 100 or 300 UEs per non-hotspot cell
     for name, ue_per_cell in (("ue100", 100), ("ue300", 300)):
         cfg = study.scenario(name)
         c, t, r, sb, bb = cfg.constellation, cfg.time, cfg.radio, cfg.service_beams, cfg.broadcast_beams
         a, tr, acc, sch = cfg.area, cfg.traffic, cfg.access, cfg.schemes
-        # SPEC 4: 60 planes x 30 satellites per plane, Walker delta, inclination 55 deg, altitude 508 km
+        # reference study: 60 planes x 30 satellites per plane, Walker delta, inclination 55 deg, altitude 508 km
         assert c.pattern == "walker_delta"
         assert (c.planes, c.sats_per_plane) == (60, 30)
         assert c.inclination_deg == 55.0
         assert c.altitude_km == 508.0
-        # SPEC 4: 5 broadcast beams, 50 service beams per satellite
+        # reference study: 5 broadcast beams, 50 service beams per satellite
         assert bb.beams_per_satellite == 5 and sb.beams_per_satellite == 50
-        # SPEC 4: EIRP density 32.29 dBW/MHz broadcast, 41.41 dBW/MHz service
+        # reference study: EIRP density 32.29 dBW/MHz broadcast, 41.41 dBW/MHz service
         assert bb.eirp_density_dbw_per_mhz == 32.29 and sb.eirp_density_dbw_per_mhz == 41.41
-        # SPEC 4: arrays 7x7 broadcast, 20x20 service
+        # reference study: arrays 7x7 broadcast, 20x20 service
         assert (bb.array_x, bb.array_y) == (7, 7) and (sb.array_x, sb.array_y) == (20, 20)
-        # SPEC 4: carrier 3.65 GHz, bandwidth 30 MHz, scintillation and other losses 5.5 dB, UE G/T -33.62 dB/K
+        # reference study: carrier 3.65 GHz, bandwidth 30 MHz, scintillation and other losses 5.5 dB, UE G/T -33.62 dB/K
         assert r.carrier_ghz == 3.65 and r.bandwidth_mhz == 30.0
         assert r.scintillation_and_other_loss_db == 5.5
         assert r.ue_g_over_t_db_per_k == -33.62
-        # SPEC 4: packet 0.5 MByte; attachment by RSRP; round robin + proportional fair schedulers
+        # reference study: packet 0.5 MByte; attachment by RSRP; round robin + proportional fair schedulers
         assert tr.packet_size_mbyte == 0.5
         assert acc.attachment == "rsrp"
         assert sch.user_plane == ("round_robin",) and sch.scheduler == "proportional_fair"
-        # SPEC 4: PRACH period 80 ms, 10 handover / 54 initial-access preambles
+        # reference study: PRACH period 80 ms, 10 handover / 54 initial-access preambles
         assert acc.prach_period_ms == 80.0
         assert (acc.preambles_handover, acc.preambles_initial) == (10, 54)
-        # SPEC 4: target area 90-110 E, 25-45 N
+        # reference study: target area 90-110 E, 25-45 N
         assert (a.lon_min_deg, a.lon_max_deg, a.lat_min_deg, a.lat_max_deg) == (90.0, 110.0, 25.0, 45.0)
-        # SPEC 4: 10 hotspots with 500 UEs per hotspot cell, 100 or 300 UEs per other cell
+        # reference study: 10 hotspots with 500 UEs per hotspot cell, 100 or 300 UEs per other cell
         assert cfg.cells.n_hotspots == 10
         assert tr.ue_per_hotspot_cell == 500 and tr.ue_per_cell == ue_per_cell
-        # SPEC 4: Poisson sessions, inter-arrival 300 s, mean duration 30 s
+        # reference study: Poisson sessions, inter-arrival 300 s, mean duration 30 s
         assert tr.model == "poisson_sessions"
         assert tr.session_interarrival_s == 300.0 and tr.session_mean_duration_s == 30.0
-        # SPEC 4: 600 snapshots of 10 s, 1 ms slot
+        # reference study: 600 snapshots of 10 s, 1 ms slot
         assert t.n_snapshots == 600 and t.snapshot_s == 10.0 and t.slot_s == 0.001
-        # SPEC 4: H3 resolution 3 for broadcast cells, 4 for service cells
+        # reference study: H3 resolution 3 for broadcast cells, 4 for service cells
         assert bb.h3_resolution == 3 and sb.h3_resolution == 4
         assert math.isclose(t.n_snapshots * t.snapshot_s, 6000.0)  # paper.toml comment: 6000 s in 600 snapshots
 

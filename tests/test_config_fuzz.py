@@ -27,8 +27,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import event as _event
 from hypothesis import note as _note
-from hypothesis.control import currently_in_test_context
 from hypothesis import strategies as st
+from hypothesis.control import currently_in_test_context
 
 from lmcsn_opt.config import SECTIONS, Config, ConfigError, Study, load_study, parse_study
 from lmcsn_opt.options import allowed_values
@@ -484,7 +484,8 @@ def op_section_not_table(draw, doc):
 def op_scheme_options(draw, doc):
     where, tokens = _where(draw, doc)
     opts = _table(where, "scheme_options")
-    name = draw(st.one_of(st.sampled_from(list(SCHEMES)), st.sampled_from(["nearest", "ssb_plan_nearest", "round-robin", ""])))
+    name = draw(st.one_of(st.sampled_from(list(SCHEMES)),
+                          st.sampled_from(["nearest", "ssb_plan_nearest", "round-robin", ""])))
     if draw(st.integers(0, 3)) == 0:
         name = _typo(draw, name)
     if name in SCHEME_FIELDS and SCHEME_FIELDS[name] and draw(st.booleans()):

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from toys import EQUATOR_TOY
 
 from lmcsn_opt import access, config, kpi, mobility, orbits, snapshot, traffic
 from lmcsn_opt.geometry import geodetic_to_ecef
-from toys import EQUATOR_TOY
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
@@ -186,7 +186,7 @@ def test_ssb_plan_two_providers_in_different_slots(paper_cp):
 
 def test_conditional_handover_of_a_cell_executes_together_and_contends():
     # per_cell T1: the prepared UEs of a cell execute within one SSB period, so with few handover preambles
-    # they collide (the group handover of SPEC section 6); spread per UE over the 10 s window they do not
+    # they collide (the group handover of SYSTEM.md, published figures); spread per UE over the 10 s window they do not
     cfg, together = _toy_run("ssb_plan_nearest", A_B, preambles=2)
     r3 = together[3]
     assert r3.ho_total.sum() > 20

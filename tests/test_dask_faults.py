@@ -17,7 +17,7 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from lmcsn_opt import config, kpi, mobility, report, runner, store  # noqa: E402
+from lmcsn_opt import config, kpi, mobility, runner, store, tables  # noqa: E402
 from lmcsn_opt.config import ConfigError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,7 +99,7 @@ def _records(out: Path, n: int) -> dict:
 
 def _kpis_csv(out: Path, study, n: dict) -> str:
     rows = [r for res in runner.load_results(out, study, ["ue100"], ["round_robin"], n) for r in runner.kpi_rows(res)]
-    return report.kpis_csv(rows)
+    return tables.kpis_csv(rows)
 
 
 def test_killed_worker_task_is_rerun_with_the_same_records(tmp_path):

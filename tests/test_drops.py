@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from toys import EQUATOR_TOY
 
 from lmcsn_opt import config, mobility, orbits, runner, scheme, seeds, snapshot, traffic
-from toys import EQUATOR_TOY
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,7 +54,8 @@ def test_bad_drops_give_one_line_errors(tmp_path):
     p.write_text(base + "drops = 4\n")
     r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(p), "--snapshots", "3", "--out",
                         str(tmp_path / "out"), "--quiet"], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--snapshots" in r.stderr and "time.drops (4)" in r.stderr
+    assert (r.returncode == 2 and r.stderr.count("\n") == 1 and "--snapshots" in r.stderr
+            and "time.drops (4)" in r.stderr)
     assert "Traceback" not in r.stderr
 
 
@@ -145,7 +146,8 @@ def test_a_later_drops_control_plane_starts_from_the_association_before_it():
         _, fresh = mobility.step(name, before, ues, mobility.CpState(), cfg)
         assert np.array_equal(c1.state.serving_sat, fresh.serving_sat) and (c1.state.serving_sat >= 0).any()
         want = traffic.sessions_at_start(cfg, ues, 1)
-        assert np.array_equal(c1.state.sessions.s_ue, want.s_ue) and np.array_equal(c1.state.sessions.s_end_s, want.s_end_s)
+        assert (np.array_equal(c1.state.sessions.s_ue, want.s_ue)
+                and np.array_equal(c1.state.sessions.s_end_s, want.s_end_s))
 
 
 def test_resume_exactly_at_a_drop_start(tmp_path):
@@ -196,6 +198,7 @@ def test_the_pattern_repeats_every_period_and_drops_sample_all_of_it():
     f = top3_elevation_deg(np.arange(0.0, 3 * period, 2.0))
     k = int(round(period / 2.0))  # samples per period
     assert np.mean(np.abs(f[k:] - f[:-k])) < 0.1 * np.mean(np.abs(f[k // 2:] - f[:-(k // 2)]))
-    bias = {d: top3_elevation_deg(orbits.snapshot_times_s(_paper(drops=d), 12)).mean() - f.mean() for d in (1, 2, 4, 12)}
+    bias = {d: top3_elevation_deg(orbits.snapshot_times_s(_paper(drops=d), 12)).mean() - f.mean()
+            for d in (1, 2, 4, 12)}
     assert abs(bias[1]) > 0.3  # degrees; the spread of f over the period is about 0.9 (std)
     assert all(abs(bias[d]) < 0.1 * abs(bias[1]) for d in (2, 4, 12)), bias

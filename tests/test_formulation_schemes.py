@@ -5,9 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lmcsn_opt import config, orbits, scheme, snapshot, traffic
+from lmcsn_opt import config, orbits, scheme, snapshot, solvers, traffic
 from lmcsn_opt.baselines.hopping import check_frame
-from lmcsn_opt.formulations import common
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
@@ -49,7 +48,7 @@ def test_lp_schemes_give_feasible_patterns_and_record_bounds(snap_cfg, name):
 
 def test_not_installed_solver_falls_back_and_says_so(snap_cfg, monkeypatch):
     cfg, snap = snap_cfg
-    monkeypatch.setattr(common, "installed_solvers", lambda: ("clarabel",))
+    monkeypatch.setattr(solvers, "installed_solvers", lambda: ("clarabel",))
     import lmcsn_opt.formulations.illumination as il
 
     monkeypatch.setattr(il, "installed_solvers", lambda: ("clarabel",))
@@ -75,12 +74,13 @@ def test_iteration_limit_falls_back_never_reported_optimal(snap_cfg, monkeypatch
 def test_infeasible_problem_is_recorded():
     # a toy with a negative beam budget cannot be satisfied: the status says so
     from formulations_toys import toy_2sat_4cell
+
     from lmcsn_opt.formulations import illumination as il
 
     data = dataclasses.replace(toy_2sat_4cell(), beams_per_sat=-1)
     b = il.build_relaxation(data, "max_served")
     il.set_values(b, data)
-    out = common.solve(b.problem, "clarabel", 10.0)
+    out = solvers.solve(b.problem, "clarabel", 10.0)
     assert out.status in ("infeasible", "infeasible_inaccurate")
 
 
@@ -126,7 +126,7 @@ def test_sca_not_installed_or_failed_first_round_falls_back(snap_cfg, monkeypatc
     assert dec.info.status == "not_installed; fallback round_robin"
     assert np.array_equal(dec.alpha, rr.alpha)
     monkeypatch.setattr(sca, "installed_solvers", lambda: ("clarabel",))
-    monkeypatch.setattr(sca, "solve", lambda p, s, t, **kw: common.SolveOutcome("solver_error: boom", None, np.nan,
+    monkeypatch.setattr(sca, "solve", lambda p, s, t, **kw: solvers.SolveOutcome("solver_error: boom", None, np.nan,
                                                                                0.0, 0.0, 0.0, 0))
     dec, _ = scheme.make("illumination_sca_pf", cfg).decide(snap, None)
     assert dec.info.status == "solver_error: boom; fallback round_robin" and dec.info.rounds == 1

@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
+from formulations_toys import toy_2sat_4cell
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from formulations_toys import toy_2sat_4cell
 from lmcsn_opt.formulations import illumination as il
-from lmcsn_opt.formulations.common import installed_solvers, solve
 from lmcsn_opt.formulations.rounding import round_pattern
+from lmcsn_opt.solvers import installed_solvers, solve
 
 INSTALLED = installed_solvers()
 
@@ -84,7 +84,7 @@ def test_dpp_resolve_equals_fresh_build():
 
 
 def test_not_installed_solver_is_recorded():
-    from lmcsn_opt.formulations import common
+    from lmcsn_opt import solvers as common
 
     data = toy_2sat_4cell()
     b = il.build_relaxation(data, "max_served")
@@ -221,7 +221,7 @@ def test_power_maxmin_beats_equal_power():
 
 def test_bandwidth_pf_equals_closed_form():
     # max sum w log(s) per beam: s_i = w_i / sum_beam w (equal shares for equal weights)
-    from lmcsn_opt.formulations.bandwidth import closed_form_shares, pf_shares
+    from lmcsn_opt.inbeam import closed_form_shares, pf_shares
 
     group = np.array([0, 0, 0, 1, 1, 2, 5, 5, 5, 5])
     s, info = pf_shares(group)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from lmcsn_opt import config, evaluate, orbits, scheme, snapshot, traffic
 from reference_hopping import cyclic_frame_reference
 from test_round_robin import _grid_snap
+
+from lmcsn_opt import config, evaluate, orbits, scheme, snapshot, traffic
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -16,11 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_cli import assert_one_line_error, run, study_copy
 
 from lmcsn_opt import kpi, store
 from lmcsn_opt.cli import build_parser
-
-from test_cli import assert_one_line_error, run, study_copy
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "studies" / "paper.toml"
@@ -100,7 +99,8 @@ def test_same_study_without_resume_says_it_starts_afresh(polar_run, tmp_path):
 
 
 def test_area_without_cells_in_run_is_one_line(tmp_path):
-    p = study_copy(tmp_path, ("lat_max_deg = 45.0", "lat_max_deg = 25.01"), ("lon_max_deg = 110.0", "lon_max_deg = 90.01"))
+    p = study_copy(tmp_path, ("lat_max_deg = 45.0", "lat_max_deg = 25.01"),
+                   ("lon_max_deg = 110.0", "lon_max_deg = 90.01"))
     proc = small_run(p, tmp_path / "run", "--workers", "2")
     assert_one_line_error(proc, "area", "H3 cell")
     assert not (tmp_path / "run").exists()  # refused before anything was written
@@ -125,7 +125,8 @@ def test_no_satellite_over_the_area_runs_and_reports_unserved_demand(polar_run):
         required = np.concatenate([r.cell_required_bps for r in recs])
         assert required.sum() > 0  # the UEs still ask
         # unmet capacity is the whole demand: its mean over cells and snapshots equals the required rate's
-        assert float(t[("ue100", scheme, "unmet_capacity")]["mean"]) == pytest.approx(required.mean() / 1e6, rel=2e-5)  # kpis.csv: 6 digits
+        assert float(t[("ue100", scheme, "unmet_capacity")]["mean"]) == pytest.approx(required.mean() / 1e6,
+                                                                                      rel=2e-5)  # kpis.csv: 6 digits
     assert json.loads((out / "manifest.json").read_text())["complete"]
 
 

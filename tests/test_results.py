@@ -47,7 +47,7 @@ def test_solver_table_medians_and_gap():
 def test_solver_table_and_decisions_csv_carry_the_stage_timers():
     # issue 27 item 4: decide, build, compile, solve, rounding and polish time per snapshot in decisions.csv and,
     # as medians, in the results page's solver table
-    from lmcsn_opt import report
+    from lmcsn_opt import tables
 
     stages = {"decide_s": 9.0, "build_s": 2.0, "compile_s": 0.7, "solve_s": 2.5, "rounding_s": 0.5, "polish_s": 3.5}
     solves = [{"scenario": "full_buffer__seed=1", "scheme": "illumination_sca_pf_assoc", "solver": "first_order",
@@ -58,7 +58,7 @@ def test_solver_table_and_decisions_csv_carry_the_stage_timers():
     md = results.results_markdown(_rows(), solves, "cmd", None)
     assert "| decide s | build s | compile s | solve s | rounding s | polish s | rounds |" in md
     assert "| 18 | 4 | 1.4 | 5 | 1 | 7 | 8 |" in md
-    csv_text = report.decisions_csv(solves + [{"scenario": "s", "scheme": "round_robin", "snapshot": 0,
+    csv_text = tables.decisions_csv(solves + [{"scenario": "s", "scheme": "round_robin", "snapshot": 0,
                                                 "solver": "heuristic", "status": "ok", "objective": np.nan,
                                                 "bound": np.nan, "compile_s": 0.0, "solve_s": 0.0, "iterations": 0}])
     header, first, *_, heur = csv_text.splitlines()
@@ -94,7 +94,8 @@ def test_figure_keeps_each_scheme_one_style_and_names_every_scheme(tmp_path, mon
     assert (tmp_path / "f.png").stat().st_size > 5_000
     assert sorted(drawn["legend"]) == sorted(style) == ["bandwidth_pf", "illumination_sca_pf", "round_robin"]
     p_full, p_hot = drawn["panels"]
-    assert set(p_full) == {"round_robin", "illumination_sca_pf"} and set(p_hot) == {"bandwidth_pf", "illumination_sca_pf"}
+    assert (set(p_full) == {"round_robin", "illumination_sca_pf"}
+            and set(p_hot) == {"bandwidth_pf", "illumination_sca_pf"})
     assert p_hot["illumination_sca_pf"] == p_full["illumination_sca_pf"]  # one style in both panels
     assert len({style[s] for s in style}) == 3  # and a style of its own per scheme
 

@@ -1,7 +1,7 @@
 """The round robin that lights every beam: balanced association, avoidance options, full-buffer capacity.
 
 References: the source's service availability 0.36-0.39 = (target satellites x 50 beams) / 2349 cells
-(SPEC section 6); ITU-R M.2410 sections 4.4-4.6 (user / average spectral efficiency, C_area = rho W SE);
+(SYSTEM.md, published figures); ITU-R M.2410 sections 4.4-4.6 (user / average spectral efficiency, C_area = rho W SE);
 PF with static rates converges to equal time shares (Kelly 1997).
 """
 
@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from toys import random_links
 
 from lmcsn_opt import config, evaluate, kpi, orbits, scheme, snapshot, traffic
 from lmcsn_opt.baselines import hopping
 from lmcsn_opt.geometry import geodetic_to_ecef
 from lmcsn_opt.snapshot import conflict_matrix
-from toys import random_links
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
@@ -51,8 +51,9 @@ def _grid_snap(n_side, n_sats, links_per_cell, beams, seed, avoidance="intra_sat
 
 def test_h3_three_colouring_is_proper():
     # (i + j) mod 3 of H3 local IJ: no two edge neighbours share a class over the paper's target area
-    from lmcsn_opt import cells as cellmod
     import h3
+
+    from lmcsn_opt import cells as cellmod
 
     cells = cellmod.tile_box(25, 45, 90, 110, 4)
     col = dict(zip(cells, cellmod.three_colouring(cells)))

@@ -94,7 +94,8 @@ def test_compare_writes_solver_tables(tmp_path):
     assert got[("illumination_lp", "clarabel")]["status"] == "optimal"
     assert 0 <= float(got[("illumination_lp", "clarabel")]["gap"]) < 0.2
     assert got[("illumination_lp_pf", "osqp")]["status"] == "not_applicable"  # exponential cone
-    assert float(got[("illumination_lp", "clarabel")]["objective"]) <= float(got[("illumination_lp", "clarabel")]["bound"])
+    assert (float(got[("illumination_lp", "clarabel")]["objective"])
+            <= float(got[("illumination_lp", "clarabel")]["bound"]))
     assert "success" in (tmp_path / "solvers.md").read_text() and r"\toprule" in (tmp_path / "solvers.tex").read_text()
     assert json.loads((tmp_path / "manifest.json").read_text())["complete"] is True
 

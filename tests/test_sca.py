@@ -9,12 +9,11 @@ import scipy.sparse as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lmcsn_opt.formulations import common
+from lmcsn_opt import solvers
+from lmcsn_opt.formulations import common, sca
 from lmcsn_opt.formulations import illumination as il
-from lmcsn_opt.formulations import sca
-from lmcsn_opt.scheme import SolveInfo
 
-pytestmark = pytest.mark.skipif("clarabel" not in common.installed_solvers(), reason="Clarabel not installed")
+pytestmark = pytest.mark.skipif("clarabel" not in solvers.installed_solvers(), reason="Clarabel not installed")
 
 
 def pair(snr=15.0, coupling=15.0, **kw):
@@ -37,7 +36,7 @@ def test_interference_blind_pf_lights_both_and_loses_to_the_aware_alternation():
                            beams_per_sat=1, n_cells=2)
     b = il.build_relaxation(data, "proportional_fair")
     il.set_values(b, data)
-    assert common.solve(b.problem, "clarabel", 30.0).status == "optimal"
+    assert solvers.solve(b.problem, "clarabel", 30.0).status == "optimal"
     assert np.allclose(b.x.value, 1.0, atol=1e-4)  # blind: both beams lit all the time
     blind = sca.pf_value(inst, np.ones((2, 2)))
     assert blind == pytest.approx(2 * np.log(np.log2(31 / 16)), rel=1e-9)
@@ -132,7 +131,7 @@ def test_a_failed_later_round_keeps_the_last_accepted_point(monkeypatch):
     def flaky(p, s, t, **kw):
         calls["n"] += 1
         if calls["n"] == 2:
-            return common.SolveOutcome("optimal_inaccurate", None, np.nan, 0.0, 0.0, 0.0, 0)
+            return solvers.SolveOutcome("optimal_inaccurate", None, np.nan, 0.0, 0.0, 0.0, 0)
         return real(p, s, t, **kw)
 
     monkeypatch.setattr(sca, "solve", flaky)
@@ -142,7 +141,7 @@ def test_a_failed_later_round_keeps_the_last_accepted_point(monkeypatch):
 
 
 def test_a_failed_first_round_returns_no_point(monkeypatch):
-    monkeypatch.setattr(sca, "solve", lambda p, s, t, **kw: common.SolveOutcome("solver_error: x", None, np.nan,
+    monkeypatch.setattr(sca, "solve", lambda p, s, t, **kw: solvers.SolveOutcome("solver_error: x", None, np.nan,
                                                                                0.0, 0.0, 0.0, 0))
     res = sca.solve_sca(random_instance(1), K=3)
     assert res.x is None and res.status == "solver_error: x" and res.rounds == 1
@@ -155,7 +154,7 @@ def clarabel_fails_at(call, used):
     def solve(p, s, t, **kw):
         used.append(s)
         if s == "clarabel" and len(used) == call:
-            return common.SolveOutcome("solver_error: Solver 'CLARABEL' failed", None, np.nan, 0.0, 0.0, 0.0, 0)
+            return solvers.SolveOutcome("solver_error: Solver 'CLARABEL' failed", None, np.nan, 0.0, 0.0, 0.0, 0)
         return real(p, s, t, **kw)
     return solve
 

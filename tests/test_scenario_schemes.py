@@ -8,8 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from lmcsn_opt import config, runner
 from toys import small_paper_study
+
+from lmcsn_opt import config, runner
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,7 +48,7 @@ def test_each_scenario_runs_its_own_schemes(tmp_path):
     up = {("ue100", "round_robin"), ("ue300", "round_robin"), ("ue300", "greedy")}
     cp = {(s, x) for s in own for x in ("nearest", "ssb_plan_nearest")}
     assert _pairs(tmp_path / "w2" / "kpis.csv") == up | cp
-    # greedy's last record lost, resumed in one process (runner.run_local): the same table; resumed with another
+    # greedy's last record lost, resumed in one process (pipeline.run_local): the same table; resumed with another
     # scheme list: refused in one line
     shutil.copytree(tmp_path / "w2", tmp_path / "w1")
     (tmp_path / "w1" / "records" / "ue300" / "greedy" / "00001.npz").unlink()

@@ -4,11 +4,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from toys import EQUATOR_TOY
 
 from lmcsn_opt import config, orbits, snapshot
 from lmcsn_opt.constants import BOLTZMANN_DBW_PER_K_HZ, EARTH_EQUATORIAL_RADIUS_M
 from lmcsn_opt.geometry import geodetic_to_ecef
-from toys import EQUATOR_TOY
 
 TOY = EQUATOR_TOY
 TOY_LONS = np.array([0.0, 5.0, -5.0, 10.0, -10.0, 15.0, -15.0, 20.0])
@@ -79,7 +79,7 @@ def test_paper_snapshot_sets(paper):
     assert s.time_s == 20.0
     assert s.sat_target.size > 5
     assert set(s.sat_target) <= set(s.sat_interf)
-    assert s.ring_missing.size == 0  # the interfering area holds a full ring (SPEC section 3 step 4)
+    assert s.ring_missing.size == 0  # the interfering area holds a full ring (SYSTEM.md, method item 4)
     assert scene.n_cells == 2349 and scene.bcells.size == 335 and scene.n_points == 7
     assert scene.hotspots.size == 10
 

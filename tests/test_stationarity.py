@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from toys import EQUATOR_TOY
 
 from lmcsn_opt import config, kpi, runner
-from toys import EQUATOR_TOY
 
 ROOT = Path(__file__).resolve().parents[1]
 T_S = 10.0
@@ -106,8 +106,10 @@ def test_a_shorter_study_is_a_prefix_of_a_longer_one():
 def _paper_text(lat_deg: tuple, lon_deg: tuple, *more: tuple) -> str:
     """studies/paper.toml over the box lat_deg x lon_deg, with further (old, new) replacements."""
     text = (ROOT / "studies" / "paper.toml").read_text()
-    for a, b in (("lat_min_deg = 25.0", f"lat_min_deg = {lat_deg[0]}"), ("lat_max_deg = 45.0", f"lat_max_deg = {lat_deg[1]}"),
-                 ("lon_min_deg = 90.0", f"lon_min_deg = {lon_deg[0]}"), ("lon_max_deg = 110.0", f"lon_max_deg = {lon_deg[1]}"),
+    for a, b in (("lat_min_deg = 25.0", f"lat_min_deg = {lat_deg[0]}"),
+                 ("lat_max_deg = 45.0", f"lat_max_deg = {lat_deg[1]}"),
+                 ("lon_min_deg = 90.0", f"lon_min_deg = {lon_deg[0]}"),
+                 ("lon_max_deg = 110.0", f"lon_max_deg = {lon_deg[1]}"),
                  *more):
         assert a in text
         text = text.replace(a, b)

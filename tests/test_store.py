@@ -42,7 +42,8 @@ def test_two_workers_identical_to_one(reference, tmp_path):
 
 def _start_and_wait_for_records(out, workers: str, scenario: str, n_records: int):
     """Start a run and return its process once ``n_records`` round-robin records of ``scenario`` exist."""
-    p = subprocess.Popen(_cmd(out, "--workers", workers), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(_cmd(out, "--workers", workers), cwd=ROOT, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
     rec = out / "records" / scenario / "round_robin"
     t0 = time.time()
     while time.time() - t0 < 300:
@@ -163,7 +164,8 @@ def test_sweep_run_has_grid_columns_and_seed_confidence_intervals(tmp_path):
 
     import numpy as np
 
-    text = (ROOT / "studies" / "sweep_seeds.toml").read_text().replace("[30, 50]", "[50]").replace("[1, 2, 3]", "[1, 2]")
+    text = ((ROOT / "studies" / "sweep_seeds.toml").read_text().replace("[30, 50]", "[50]")
+            .replace("[1, 2, 3]", "[1, 2]"))
     # over a 10 x 10 deg part of the area (about 600 cells): what is tested is the sweep's bookkeeping
     text += "\n[area]\nlat_min_deg = 28.0\nlat_max_deg = 38.0\nlon_min_deg = 95.0\nlon_max_deg = 105.0\n"
     study = tmp_path / "sweep.toml"
@@ -227,7 +229,8 @@ def test_flipped_bits_in_a_record_are_never_read_as_data(tmp_path):
             assert np.array_equal(got.n_asset, rec.n_asset) and np.array_equal(got.lit_share, rec.lit_share)
 
 
-@pytest.mark.skipif(__import__("shutil").which("pdflatex") is None, reason="no pdflatex (Debian: texlive-latex-recommended)")
+@pytest.mark.skipif(__import__("shutil").which("pdflatex") is None,
+                    reason="no pdflatex (Debian: texlive-latex-recommended)")
 def test_kpis_tex_compiles_as_a_table_in_a_paper(reference, tmp_path):
     import shutil
 

@@ -8,15 +8,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_sca import grouped_instance, pair, random_instance
 
-from lmcsn_opt.formulations import common, sca
+from lmcsn_opt import solvers
+from lmcsn_opt.formulations import sca
 from lmcsn_opt.formulations import surrogate_solver as ss
 
-pytestmark = pytest.mark.skipif("clarabel" not in common.installed_solvers(), reason="Clarabel not installed")
+pytestmark = pytest.mark.skipif("clarabel" not in solvers.installed_solvers(), reason="Clarabel not installed")
 
 
 def toy(kind: str, seed: int):
     return {"single": lambda: random_instance(seed), "demand": lambda: random_instance(seed, demand=True),
-            "grouped": lambda: grouped_instance(seed), "grouped_demand": lambda: grouped_instance(seed, demand=True)}[kind]()
+            "grouped": lambda: grouped_instance(seed),
+            "grouped_demand": lambda: grouped_instance(seed, demand=True)}[kind]()
 
 
 def round_data(inst, alpha=1.0, delta=0.01, K=3):
@@ -42,7 +44,7 @@ def test_first_order_reaches_the_cvxpy_optimum_of_the_surrogate(kind, alpha, see
     inst = toy(kind, seed)
     x0, strong, weak, w, ratio = round_data(inst, alpha)
     prob, xv, _, _ = sca.surrogate(inst, x0, strong, weak, tie_break=0.01, weight=w, tie_ratio=ratio)
-    ref = common.solve(prob, "clarabel", 30.0, settings=sca.SOLVER_SETTINGS).status
+    ref = solvers.solve(prob, "clarabel", 30.0, settings=sca.SOLVER_SETTINGS).status
     assert ref in ("optimal", "optimal_inaccurate")
     sd = sca.surrogate_data(inst, x0, weak, tie_break=0.01, weight=w, tie_ratio=ratio)
     terms = sca.first_order_terms(inst, sd, strong)

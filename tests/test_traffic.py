@@ -54,7 +54,7 @@ def test_overloaded_cell_by_hand():
     assert np.allclose(arrived, 3.0) and np.allclose(served, 1.0)
     assert np.allclose(queued, [2, 4, 6] + [6] * 9)
     assert np.allclose(dropped, [0, 0, 0] + [2] * 9)
-    unmet = kpi._unmet_bps(arrived * 1e6 / T_S, served * 1e6 / T_S) * T_S / 1e6
+    unmet = kpi.unmet_bps(arrived * 1e6 / T_S, served * 1e6 / T_S) * T_S / 1e6
     assert np.allclose(unmet, 2.0)
     # the KPI: dropped over arrived bits of the cell, 2 (n - 3) / (3 n)
     recs = [_record(x) for x in a]
@@ -72,7 +72,7 @@ def test_underloaded_cell_no_drop_no_unmet():
     arrived, served, dropped, queued = a.T
     assert np.all(dropped == 0) and np.all(queued == 0)
     assert np.allclose(served, arrived)
-    assert np.all(kpi._unmet_bps(arrived / T_S, served / T_S) == 0)
+    assert np.all(kpi.unmet_bps(arrived / T_S, served / T_S) == 0)
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from toys import random_links
 
 from lmcsn_opt import config, evaluate, kpi, orbits, scheme, snapshot, traffic
 from lmcsn_opt.baselines.hopping import check_frame, default_serving_links, round_robin_frame
 from lmcsn_opt.geometry import geodetic_to_ecef
 from lmcsn_opt.snapshot import conflict_matrix
-from toys import random_links
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
@@ -68,8 +68,8 @@ def _fake_snap(n_cells, n_sats, links_per_cell, beams, excl_km, seed, demand=Non
     # default round robin is tested in test_round_robin.py)
     cfg = dataclasses.replace(cfg, user_plane=dataclasses.replace(cfg.user_plane, exclusion_distance_km=excl_km,
                                                                   avoidance="strict", association="highest_elevation"))
-    scene = SimpleNamespace(cfg=cfg, n_cells=n_cells, margin_cells=np.zeros(0), conflicts=conflict_matrix(pos, excl_km * 1e3),
-                            bandwidth_hz=30e6)
+    scene = SimpleNamespace(cfg=cfg, n_cells=n_cells, margin_cells=np.zeros(0),
+                            conflicts=conflict_matrix(pos, excl_km * 1e3), bandwidth_hz=30e6)
     return SimpleNamespace(scene=scene, n_links=rows.size, n_target_links=rows.size, link_row=rows, link_cell=cells,
                            sat_interf=np.arange(n_sats), index=int(seed) % 7, demand_bits=demand,
                            link_snr_lin=rng.uniform(0.5, 20, rows.size),
@@ -132,7 +132,8 @@ def test_strict_round_robin_lights_every_cell_of_a_satellite_equally_often(paper
     np.add.at(per_cell, snap.link_cell[: snap.n_target_links], lit.sum(axis=0))
     assert np.all(per_cell[serve >= 0] == 1)  # once per frame, every cell, every satellite
     # each satellite never exceeds its 50 beams in a slot and uses them fully in the first slot when it can
-    counts = np.array([np.bincount(snap.link_row[np.flatnonzero(a)], minlength=snap.sat_interf.size) for a in dec.alpha])
+    counts = np.array([np.bincount(snap.link_row[np.flatnonzero(a)], minlength=snap.sat_interf.size)
+                       for a in dec.alpha])
     assert counts.max() <= cfg.service_beams.beams_per_satellite
     # background beams of the interfering satellites are lit on the margin cells
     assert dec.alpha[:, snap.n_target_links:].any()
@@ -178,7 +179,8 @@ def test_poisson_sessions_mean_load():
     # dropped at its deadline), per UE per second they approach lambda * payload = 4e6 / 300 = 13.3 kbit/s
     # (binomial tolerance, 3 %)
     cfg = config.parse_study("[cells]\nn_hotspots = 0\n[traffic]\nue_per_cell = 1\n"
-                             "[area]\nlat_min_deg = 30\nlat_max_deg = 32\nlon_min_deg = 100\nlon_max_deg = 103\n").scenario()
+                             "[area]\nlat_min_deg = 30\nlat_max_deg = 32\n"
+                             "lon_min_deg = 100\nlon_max_deg = 103\n").scenario()
     scene = snapshot.build_scene(cfg)
     ues = traffic.drop_ues(scene)
     st_ = traffic.initial_state(ues)
@@ -205,7 +207,8 @@ def test_full_buffer_every_ue_always_has_data(paper):
 def _rec(offered, required, lit, n_asset=None):
     n = len(offered)
     return kpi.SnapshotRecord(index=0, time_s=0.0, n_asset=np.zeros(n) if n_asset is None else n_asset,
-                              cell_required_bps=np.asarray(required, float), cell_offered_bps=np.asarray(offered, float),
+                              cell_required_bps=np.asarray(required, float),
+                              cell_offered_bps=np.asarray(offered, float),
                               lit_share=np.asarray(lit, float), ue_rate_bps=np.array([1e6, 2e6], np.float32),
                               delivered_bits=float(np.sum(offered)) * 10, energy_j=500.0,
                               serving_delay_s=np.full(n, 2e-3), nearest_delay_s=np.full(n, 2e-3),

@@ -22,11 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from lmcsn_opt.baselines.hopping import add_background
-from lmcsn_opt.formulations.common import installed_solvers, link_data, solve
+from lmcsn_opt.formulations.common import link_data
 from lmcsn_opt.formulations.illumination import clique_matrix, frame_slots, incidence, with_fallback
 from lmcsn_opt.formulations.rounding import round_pattern
 from lmcsn_opt.options import option
 from lmcsn_opt.scheme import Decision, SolveInfo, fallback_schemes, register
+from lmcsn_opt.solvers import installed_solvers, solve
 
 MBIT = 1e6
 

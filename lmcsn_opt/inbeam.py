@@ -1,4 +1,5 @@
-"""bandwidth_pf: split each lit beam's band (time-frequency resource) among its UEs with data,
+"""In-beam band shares (the bandwidth_pf scheme's scheduler): split each lit beam's band (time-frequency resource)
+among its UEs with data,
 
     maximise sum_i w_i log(s_i r_i)   subject to  sum_{i in beam b} s_i <= 1,  s >= 0,
 
@@ -15,14 +16,15 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from lmcsn_opt.scheme import SolveInfo
+from .scheme import SolveInfo
+from .solvers import CVXPY_NAME, installed_solvers, solver_output, solvers_verbose
+
+__all__ = ["closed_form_shares", "pf_shares"]
 
 
 def pf_shares(group: np.ndarray, weights: np.ndarray | None = None, solver: str = "clarabel"):
     """(shares [ue], SolveInfo): the PF split of each group's (beam's) resource among its members."""
     import cvxpy as cp
-
-    from .common import CVXPY_NAME, installed_solvers, solver_output, solvers_verbose
 
     n = group.size
     w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
