@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -12,9 +13,15 @@ from lmcsn_opt.scheme import Decision, register
 
 from .hopping import SlotState, add_background, avoids, frame_length, neighbours, serving_links
 
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from lmcsn_opt.config import Config
+    from lmcsn_opt.snapshot import Snapshot
+
 
 @dataclass(frozen=True)
 class GreedyOptions:
+    """Options of the greedy scheme ([scheme_options.greedy])."""
+
     priority: str = option("unmet_bits", "Order of the cells in each slot: most unmet bits first, or most unmet"
                          " slots (unmet bits over the bits one lit slot delivers) first.",
                          choices=("unmet_bits", "unmet_slots"))
@@ -28,10 +35,12 @@ class Greedy:
     adjacent to a lit one; intra_satellite: the passes of hopping.cyclic_frame); a lit slot is taken to
     deliver W * SE(SNR) * T / F bits. Cells without demand stay dark."""
 
-    def __init__(self, cfg, options: GreedyOptions):
+    def __init__(self, cfg: Config, options: GreedyOptions):
         self.cfg, self.options = cfg, options
 
-    def decide(self, snap, state):
+    def decide(self, snap: Snapshot, state):
+        """The greedy frame of ``snap``: alpha [slot, link] over hopping.frame_length slots, background beams
+        included. ``state`` is not used (the scheme keeps none) and is returned as given."""
         cfg = self.cfg
         serve = serving_links(snap, cfg)
         has = serve >= 0

@@ -28,10 +28,16 @@ Interference avoidance (``user_plane.avoidance``):
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from lmcsn_opt.config import Config
+    from lmcsn_opt.snapshot import Snapshot
 
-def default_serving_links(snap) -> np.ndarray:
+
+def default_serving_links(snap: Snapshot) -> np.ndarray:
     """For every aim cell, its default serving link: the highest-elevation candidate of a target cell,
     the single background link of a margin cell; -1 where a cell has none. Shape [aim_cell]."""
     n_aim = snap.scene.n_cells + snap.scene.margin_cells.size
@@ -48,7 +54,7 @@ def default_serving_links(snap) -> np.ndarray:
     return best
 
 
-def check_frame(snap, alpha: np.ndarray, strict: bool = True, intra: bool = False) -> None:
+def check_frame(snap: Snapshot, alpha: np.ndarray, strict: bool = True, intra: bool = False) -> None:
     """Raise AssertionError if a frame breaks the beam budget, lights a cell twice, or lights two adjacent
     cells in one slot: of any satellites (``strict``), or of one satellite on target links (``intra``)."""
     B = snap.scene.cfg.service_beams.beams_per_satellite
@@ -73,7 +79,7 @@ def check_frame(snap, alpha: np.ndarray, strict: bool = True, intra: bool = Fals
 class SlotState:
     """Per-slot budgets and blocked cells, seeded from a prior pattern."""
 
-    def __init__(self, snap, prior_row=None):
+    def __init__(self, snap: Snapshot, prior_row=None):
         self.snap = snap
         self.B = snap.scene.cfg.service_beams.beams_per_satellite
         self.conf = snap.scene.conflicts
@@ -85,9 +91,12 @@ class SlotState:
                 self.light(l)
 
     def can(self, l) -> bool:
+        """Whether link ``l`` fits the slot: its satellite has a beam left and its cell is not blocked (lit, or
+        adjacent to a lit cell)."""
         return self.used[self.snap.link_row[l]] < self.B and not self.blocked[self.snap.link_cell[l]]
 
     def light(self, l) -> None:
+        """Light link ``l``: one more beam of its satellite used, its cell and the cells adjacent to it blocked."""
         c = self.snap.link_cell[l]
         self.used[self.snap.link_row[l]] += 1
         self.blocked[c] = True
@@ -95,7 +104,7 @@ class SlotState:
         self.blocked[self.conf.indices[a:b]] = True
 
 
-def round_robin_frame(snap, links: np.ndarray, offset: int = 0, max_slots: int | None = None,
+def round_robin_frame(snap: Snapshot, links: np.ndarray, offset: int = 0, max_slots: int | None = None,
                       prior: np.ndarray | None = None, wait: np.ndarray | None = None) -> np.ndarray:
     """Light every link of ``links`` once, slot after slot: each satellite walks its queue (cells in
     H3-index order, rotated by ``offset``) and lights the next cells that fit its beam budget and the
@@ -149,7 +158,7 @@ def round_robin_frame(snap, links: np.ndarray, offset: int = 0, max_slots: int |
     return np.array(slots, dtype=bool)
 
 
-def add_background(snap, alpha: np.ndarray, offset: int = 0) -> np.ndarray:
+def add_background(snap: Snapshot, alpha: np.ndarray, offset: int = 0) -> np.ndarray:
     """Interfering satellites' background beams on the margin cells, round robin inside the frame of
     ``alpha`` with the budgets and cells that the main scheme left free."""
     up = snap.scene.cfg.user_plane
@@ -163,7 +172,7 @@ def add_background(snap, alpha: np.ndarray, offset: int = 0) -> np.ndarray:
 
 # --- association ------------------------------------------------------------------------------------
 
-def aim_colours(snap) -> np.ndarray:
+def aim_colours(snap: Snapshot) -> np.ndarray:
     """[aim_cell] colour class 0, 1 or 2 of every aim cell: the scene's H3 three-colouring
     (cells.three_colouring), completed where it is undefined or clashes (another icosahedron face, an
     exclusion distance beyond the first ring) by the class fewest of the cell's adjacent cells have."""
@@ -179,7 +188,7 @@ def aim_colours(snap) -> np.ndarray:
     return complete_colouring(base, sc.conflicts)
 
 
-def serving_links(snap, cfg=None) -> np.ndarray:
+def serving_links(snap: Snapshot, cfg: Config | None = None) -> np.ndarray:
     """[cell] serving link of every target cell under ``user_plane.association`` (-1: no candidate)."""
     cfg = snap.scene.cfg if cfg is None else cfg
     if cfg.user_plane.association == "highest_elevation":
@@ -187,7 +196,7 @@ def serving_links(snap, cfg=None) -> np.ndarray:
     return balanced_links(snap)
 
 
-def balanced_links(snap) -> np.ndarray:
+def balanced_links(snap: Snapshot) -> np.ndarray:
     """[cell] the balanced association (module docstring): each target cell on one of its candidate
     links, target satellites first, minimising sum_s load_s^2 and then the total slant range.
 
@@ -246,7 +255,7 @@ def _balanced_lp(cap, ci, si, n_cells, n_sats, d):
 
 # --- frames -------------------------------------------------------------------------------------------
 
-def frame_length(snap, links: np.ndarray, cfg=None) -> int:
+def frame_length(snap: Snapshot, links: np.ndarray, cfg: Config | None = None) -> int:
     """Slots F of the hopping frame: user_plane.frame_slots when set; under the strict rule the round-robin
     frame (the fewest slots that light every cell once); otherwise the longest satellite cycle, at least
     user_plane.min_frame_slots (so a cell's lit share is resolved to 1/F): ceil(cells / m) for ``none``,
@@ -284,13 +293,14 @@ def avoids(p: int, c: int, s: int, owner: list, nb: list) -> bool:
     return True
 
 
-def neighbours(snap) -> list:
+def neighbours(snap: Snapshot) -> list:
+    """[aim_cell] list of the aim cells adjacent to each aim cell (Scene.conflicts), as ``avoids`` takes them."""
     conf = snap.scene.conflicts.tocsr()
     ind, ptr = conf.indices.tolist(), conf.indptr.tolist()
     return [ind[ptr[c]:ptr[c + 1]] for c in range(conf.shape[0])]
 
 
-def cyclic_frame(snap, links: np.ndarray, n_slots: int, avoidance: str, offset: int = 0,
+def cyclic_frame(snap: Snapshot, links: np.ndarray, n_slots: int, avoidance: str, offset: int = 0,
                  prior: np.ndarray | None = None) -> np.ndarray:
     """Round robin that lights every beam (avoidance ``intra_satellite`` or ``none``, module docstring).
 
@@ -355,7 +365,7 @@ def cyclic_frame(snap, links: np.ndarray, n_slots: int, avoidance: str, offset: 
     return alpha
 
 
-def hopping_frame(snap, links: np.ndarray, cfg=None, wait=None) -> np.ndarray:
+def hopping_frame(snap: Snapshot, links: np.ndarray, cfg: Config | None = None, wait=None) -> np.ndarray:
     """The round-robin frame of ``links`` under the study's avoidance rule, background beams included."""
     cfg = snap.scene.cfg if cfg is None else cfg
     up = cfg.user_plane

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -11,9 +12,15 @@ from lmcsn_opt.scheme import Decision, register
 
 from .hopping import hopping_frame, serving_links
 
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from lmcsn_opt.config import Config
+    from lmcsn_opt.snapshot import Snapshot
+
 
 @dataclass(frozen=True)
 class RoundRobinOptions:
+    """Options of the round-robin scheme ([scheme_options.round_robin])."""
+
     skip_empty_cells: bool = option(False, "Leave cells without queued bits out of the cycle (classic round robin"
                                   " lights every cell).")
 
@@ -26,10 +33,10 @@ class RoundRobin:
     no two adjacent cells are co-lit and the frame is as long as it takes to light every cell once
     (baselines/hopping.py)."""
 
-    def __init__(self, cfg, options: RoundRobinOptions):
+    def __init__(self, cfg: Config, options: RoundRobinOptions):
         self.cfg, self.options = cfg, options
 
-    def decide(self, snap, state):
+    def decide(self, snap: Snapshot, state):
         """state: snapshots since each target cell was last lit (used under strict avoidance when
         user_plane.frame_slots cuts the frame short, so the cells left dark go first in the next snapshot)."""
         nc = snap.scene.n_cells

@@ -1,4 +1,4 @@
-"""How much room interference-aware illumination has in the reference scenario (docs/MODEL.md, "What
+"""How much room interference-aware illumination has in the reference scenario (docs/FINDINGS.md, "What
 interference-aware illumination can buy here"): on snapshot 0 of opt_vs_heuristics' full_buffer,
 1. round robin's full-buffer throughput and interference with every beam lit, and under strict avoidance
    at growing exclusion distances (sparser reuse);

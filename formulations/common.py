@@ -6,12 +6,17 @@ lmcsn_opt.linkrate.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 
 from lmcsn_opt.baselines.hopping import serving_links
 from lmcsn_opt.linkrate import spectral_efficiency
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from lmcsn_opt.config import Config
+    from lmcsn_opt.snapshot import Snapshot
 
 
 @dataclass(frozen=True)
@@ -29,6 +34,7 @@ class LinkData:
 
     @property
     def n(self) -> int:
+        """Number of links of the instance."""
         return int(self.link.size)
 
     def structure_key(self) -> tuple:
@@ -63,7 +69,7 @@ def conflict_cliques(conflicts, cells: np.ndarray | None = None) -> tuple:
     return tuple(out)
 
 
-def link_data(snap, cfg) -> LinkData:
+def link_data(snap: Snapshot, cfg: Config) -> LinkData:
     """Instance of a snapshot with the heuristics' association and avoidance options (so comparisons stay
     fair): the serving link of every target cell (user_plane.association, baselines/hopping.py), its rate
     W SE(SNR) T without interference, the demand, and the conflict cliques of the avoidance rule as hard

@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -37,6 +38,10 @@ from lmcsn_opt.solvers import installed_solvers, solve
 
 from .common import LinkData, link_data
 from .rounding import round_pattern
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from lmcsn_opt.config import Config
+    from lmcsn_opt.snapshot import Snapshot
 
 OBJECTIVES = ("max_served", "max_min", "proportional_fair")
 SUITS = {  # which solvers each objective suits (exponential cone: Clarabel or SCS only)
@@ -49,11 +54,14 @@ MBIT = 1e6
 
 
 def incidence(groups: np.ndarray, n_groups: int) -> sp.csr_matrix:
+    """[group, member] CSR 0/1 matrix with a 1 at (groups[i], i): row g sums the members of group g."""
     n = groups.size
     return sp.csr_matrix((np.ones(n), (groups, np.arange(n))), shape=(n_groups, n))
 
 
 def clique_matrix(data: LinkData) -> sp.csr_matrix:
+    """[clique, link] CSR 0/1 matrix: the links on the cells of each clique of ``data.cliques`` (the rows of sum x <=
+    1); no rows without cliques."""
     if not data.cliques:
         return sp.csr_matrix((0, data.n))
     members = [np.flatnonzero(np.isin(data.cell, q)) for q in data.cliques]
@@ -64,6 +72,9 @@ def clique_matrix(data: LinkData) -> sp.csr_matrix:
 
 @dataclass
 class Built:
+    """A relaxation built by build_relaxation: the cvxpy problem, its share variable x [link], its parameters by
+    name, the structure key it was built for, its objective and solver family."""
+
     problem: object
     x: object
     params: dict
@@ -136,6 +147,9 @@ def objective_value(objective: str, data: LinkData, x: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class IlluminationOptions:
+    """Options of the illumination LP scheme ([scheme_options.illumination_lp]); the base of MaxMinOptions and
+    PFOptions."""
+
     objective: str = option("max_served", "Objective of the relaxation.", choices=OBJECTIVES)
     solver: str = option("clarabel", "Solver (cvxpy): clarabel, osqp (QP form), highs, scs.",
                        choices=("clarabel", "osqp", "highs", "scs"))
@@ -151,7 +165,7 @@ class IlluminationOptions:
 class _Relaxed:
     """Shared logic of the LP schemes."""
 
-    def __init__(self, cfg, options: IlluminationOptions):
+    def __init__(self, cfg: Config, options: IlluminationOptions):
         self.cfg, self.options = cfg, options
         self._built: Built | None = None
 
@@ -195,7 +209,7 @@ class _Relaxed:
                             compile_s=out.compile_s + build_s, solve_s=out.solve_s, iterations=out.iterations)
 
 
-def frame_slots(snap, cfg, links=None) -> int:
+def frame_slots(snap: Snapshot, cfg: Config, links=None) -> int:
     """Frame length: the heuristics' frame (baselines.hopping.frame_length) of the association's links
     (``links``, e.g. LinkData.link, when the caller has them: the association is not solved again)."""
     from lmcsn_opt.baselines.hopping import frame_length, serving_links
@@ -206,7 +220,7 @@ def frame_slots(snap, cfg, links=None) -> int:
     return frame_length(snap, links, cfg)
 
 
-def with_fallback(scheme_self, snap, state, info: SolveInfo):
+def with_fallback(scheme_self, snap: Snapshot, state, info: SolveInfo):
     """The fallback scheme's pattern for ``snap`` under ``scheme_self``'s name, ``info``'s status extended with
     the fallback's name (a formulation whose solve failed)."""
     base = make(scheme_self.options.fallback, scheme_self.cfg)
@@ -215,7 +229,7 @@ def with_fallback(scheme_self, snap, state, info: SolveInfo):
     return Decision(scheme=scheme_self.name, alpha=dec.alpha, info=info), state
 
 
-def _decide_relaxed(self, snap, state):
+def _decide_relaxed(self, snap: Snapshot, state):
     from lmcsn_opt.baselines.hopping import add_background
 
     data = link_data(snap, self.cfg)
@@ -243,11 +257,17 @@ class IlluminationLP(_Relaxed):
 
 @dataclass(frozen=True)
 class MaxMinOptions(IlluminationOptions):
+    """Options of illumination_lp_maxmin ([scheme_options.illumination_lp_maxmin]): IlluminationOptions with the
+    max_min objective by default."""
+
     objective: str = option("max_min", "Objective of the relaxation.", choices=OBJECTIVES)
 
 
 @dataclass(frozen=True)
 class PFOptions(IlluminationOptions):
+    """Options of illumination_lp_pf ([scheme_options.illumination_lp_pf]): IlluminationOptions with the
+    proportional_fair objective by default."""
+
     objective: str = option("proportional_fair", "Objective of the relaxation.", choices=OBJECTIVES)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,6 +30,10 @@ from .illumination import (
     incidence,
     objective_value,
 )
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from lmcsn_opt.config import Config
+    from lmcsn_opt.snapshot import Snapshot
 
 
 def build_milp(data: LinkData, F: int, objective: str = "max_served"):
@@ -102,6 +107,8 @@ def sub_instance(data: LinkData, n_cells: int, centre: int | None = None) -> Lin
 
 @dataclass(frozen=True)
 class MilpOptions:
+    """Options of the exact binary scheme ([scheme_options.illumination_milp])."""
+
     objective: str = option("max_served", "Objective (as illumination_lp).", choices=("max_served", "max_min"))
     solver: str = option("highs", "MILP solver through cvxpy.", choices=("highs",))
     time_limit_s: float = option(60.0, "Solver time limit.", "s", lo=0.0, lo_open=True)
@@ -134,11 +141,12 @@ class IlluminationMILP:
     """Exact binary beam illumination of the snapshot's target links over the frame (HiGHS); only for
     small instances (max_binaries), otherwise the named fallback."""
 
-    def __init__(self, cfg, options: MilpOptions):
+    def __init__(self, cfg: Config, options: MilpOptions):
         self.cfg, self.options = cfg, options
 
     @staticmethod
-    def compare_rows(cfg, snap, solvers, cache: dict, sub_cells: int = 150) -> list[tuple[str, str, SolveInfo]]:
+    def compare_rows(cfg: Config, snap: Snapshot, solvers, cache: dict,
+                     sub_cells: int = 150) -> list[tuple[str, str, SolveInfo]]:
         """`lmcsn compare` rows of one snapshot: on a compact sub-instance of ``sub_cells`` cells, the MILP on
         each solver (objective = its optimum, bound = the relaxation of the same sub-instance, so the gap is
         the true integrality gap there), and as formulation ``illumination_lp@sub`` the relaxation rounded to
@@ -161,7 +169,10 @@ class IlluminationMILP:
             rows.append(("illumination_milp", s, info))
         return rows
 
-    def decide(self, snap, state):
+    def decide(self, snap: Snapshot, state):
+        """The MILP's frame of the snapshot's serving links: alpha [slot, link] over frame_slots slots, background
+        beams included; the fallback's pattern, status extended with "; fallback NAME", when slots x links exceeds
+        max_binaries or the solve fails. ``state`` is not used and is returned as given."""
         from lmcsn_opt.baselines.hopping import add_background
 
         o = self.options

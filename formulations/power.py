@@ -34,11 +34,15 @@ reaching t*, the point the bisection path's LP returns. One sparse product per i
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 
 from lmcsn_opt.scheme import SolveInfo
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from lmcsn_opt.snapshot import Snapshot
 
 
 def power_maxmin(s_bb: np.ndarray, s_cross: sp.spmatrix, i_fixed: np.ndarray, sat: np.ndarray,
@@ -165,7 +169,7 @@ def bisection_maxmin(s_bb, s_cross, i_fixed, sat, q_max=2.0, tol=1e-7):
     return lo
 
 
-def slot_instance(snap, lit_links: np.ndarray, coupling_floor: float = 1e-3):
+def slot_instance(snap: Snapshot, lit_links: np.ndarray, coupling_floor: float = 1e-3):
     """Instance of one slot: the lit target links are optimised, the other lit links stay at nominal
     power. Returns (target links, s_bb, s_cross [j, b], i_fixed [b], sat [b])."""
     nt = snap.n_target_links

@@ -67,6 +67,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -78,6 +79,10 @@ from lmcsn_opt.solvers import installed_solvers, solve
 
 from . import frame_kernels
 from .surrogate_solver import SurrogateTerms, solve_first_order
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from lmcsn_opt.config import Config
+    from lmcsn_opt.snapshot import Snapshot
 
 MBIT = 1e6
 LN2 = float(np.log(2.0))
@@ -118,6 +123,7 @@ class SinrInstance:
 
     @property
     def n(self) -> int:
+        """Number of links n of the instance."""
         return int(self.sat.size)
 
     @property
@@ -127,6 +133,7 @@ class SinrInstance:
 
     @property
     def n_cells(self) -> int:
+        """Number of cells C (n without ``cell``: one link per cell)."""
         return self.n if self.cell is None else int(self.weight.size)
 
     def per_cell(self, v: np.ndarray) -> np.ndarray:
@@ -135,6 +142,8 @@ class SinrInstance:
 
 
 def se_of(inst: SinrInstance, sinr) -> np.ndarray:
+    """Spectral efficiency of the program's rate model, min(se_alpha log2(1 + SINR), se_max), negative SINR taken as
+    0; elementwise over ``sinr`` (linear)."""
     return np.minimum(inst.se_alpha * np.log2(1.0 + np.maximum(sinr, 0.0)), inst.se_max)
 
 
@@ -414,6 +423,10 @@ def first_order_terms(inst: SinrInstance, sd: SurrogateData, strong: sp.csr_matr
 
 @dataclass
 class ScaResult:
+    """The outcome of solve_sca: the last accepted shares x [n, K] (None if no round was accepted), the objective
+    there and at the start, rounds and the objective after each, status, why it stopped, compile and solve times (s)
+    and solver iterations."""
+
     x: np.ndarray | None  # [n, K] shares of the last accepted round (None: the first solve failed)
     phi: float  # Phi at x (alpha < 1: the alpha-fair objective, fair_value)
     phi_start: float  # the same at the start point
@@ -794,7 +807,8 @@ def polish_frame_compiled(inst: SinrInstance, frame: np.ndarray, alpha: float = 
     return A, int(changes)
 
 
-def candidate_links(snap, serve: np.ndarray, cells: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def candidate_links(snap: Snapshot, serve: np.ndarray, cells: np.ndarray,
+                    k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Up to k candidate links on target satellites for each of ``cells`` (the association's link ``serve``
     first, then the others by decreasing SNR). Returns (links, cell index into ``cells`` [link], primary [link])."""
     nt = snap.n_target_links
@@ -814,7 +828,7 @@ def candidate_links(snap, serve: np.ndarray, cells: np.ndarray, k: int) -> tuple
     return sel, pos[lc[sel]], prim[sel]
 
 
-def point_snr(snap, cfg, inst: SinrInstance, links: np.ndarray, K: int) -> np.ndarray:
+def point_snr(snap: Snapshot, cfg: Config, inst: SinrInstance, links: np.ndarray, K: int) -> np.ndarray:
     """[n] effective SNR of every link over its cell's sample points: the SNR that gives, through the program's
     SE, the mean over the cell's sample points (equal weights: UEs drop uniformly) of the evaluator's SE
     (evaluate.spectral_efficiency, its cut-off included) at the interference of round robin's pattern on the
@@ -835,7 +849,7 @@ def point_snr(snap, cfg, inst: SinrInstance, links: np.ndarray, K: int) -> np.nd
     return np.expm1(se * LN2) * (1.0 + i_ref)
 
 
-def sinr_instance(snap, cfg, candidates: int = 1, link_snr: str = "centre",
+def sinr_instance(snap: Snapshot, cfg: Config, candidates: int = 1, link_snr: str = "centre",
                   K: int = 3) -> tuple[SinrInstance, np.ndarray]:
     """The instance of a snapshot and its links: with ``candidates`` = 1 the heuristics' association (one
     serving link per cell), with k > 1 up to k candidate links per cell on target satellites (the
@@ -887,7 +901,7 @@ class ScaState:
     x: np.ndarray  # [n, K] shares
 
 
-def link_labels(snap, links: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def link_labels(snap: Snapshot, links: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(cell [n], satellite id [n]) of the snapshot's links: what stays the same from one snapshot to the next."""
     return snap.link_cell[links].astype(np.int64), snap.sat_interf[snap.link_row[links]].astype(np.int64)
 
@@ -929,6 +943,9 @@ B_DENSE_SCA = 28  # bytes per [link, cell] coupling entry: rows f32 + f64 + the 
 
 @dataclass(frozen=True)
 class ScaOptions:
+    """Options of the interference-aware PF scheme ([scheme_options.illumination_sca_pf]); the base of
+    ScaAssocOptions."""
+
     solver: str = option("first_order", "Solver of each MM round's convex surrogate: first_order = the compiled"
                        " partial-linearisation method (formulations/surrogate_solver.py; measured on a full-buffer"
                        " snapshot: 0.5 s against Clarabel's 98 s per round, the same optimum to 1e-8); clarabel or"
@@ -995,18 +1012,22 @@ class IlluminationScaPF:
     real gains, solved by successive convex approximation (MM) from round robin's pattern, then rounded
     to a frame with interference-aware slot placement (formulations/sca.py)."""
 
-    def __init__(self, cfg, options: ScaOptions):
+    def __init__(self, cfg: Config, options: ScaOptions):
         self.cfg, self.options = cfg, options
 
     @staticmethod
-    def memory_terms(cfg, options: ScaOptions, counts) -> list[tuple[str, float, str]]:
+    def memory_terms(cfg: Config, options: ScaOptions, counts) -> list[tuple[str, float, str]]:
         """The dense coupling between the program's links, [link, cell] rows (f32 + f64 + the coupling copy:
         28 bytes an entry) and the background's [margin link, cell] interference; memcheck.py."""
         c = min(options.candidates, cfg.cells.candidate_satellites_per_cell)
         return [("cells", B_DENSE_SCA * (c * counts.n_cells) ** 2 + 12 * counts.n_margin_links * counts.n_cells,
                  "coupling rows [link, cell]")]
 
-    def decide(self, snap, state):
+    def decide(self, snap: Snapshot, state):
+        """The rounded (optionally polished) frame of ``snap``: alpha [K slot types x S slots, link] with background
+        beams, relaxed [link] the mean shares, objective and bound the fair means of frame and relaxation; the
+        fallback's pattern if the solver is missing or the first round fails. ``state``: the previous ScaState (the
+        start under options.warm_start); returns the new ScaState (the given state on a fallback)."""
         from lmcsn_opt.baselines.hopping import add_background
 
         from .illumination import frame_slots, with_fallback
@@ -1061,6 +1082,9 @@ class IlluminationScaPF:
 
 @dataclass(frozen=True)
 class ScaAssocOptions(ScaOptions):
+    """Options of illumination_sca_pf_assoc ([scheme_options.illumination_sca_pf_assoc]): ScaOptions with 2 candidate
+    links per cell, sample-point SNRs, 100 polish passes and a start spread of 0.2 by default."""
+
     candidates: int = option(2, "Candidate links per cell the program may light: the association's serving link and the"
                            " next best by SNR on target satellites (k = 2), or more; docs/MODEL.md.", lo=1, hi=10)
     link_snr: str = option("points", "The program's link SNR: points = the effective SNR of the evaluator's mean SE"

@@ -76,11 +76,15 @@ class SurrogateTerms:
 
     @property
     def n_cells(self) -> int:
+        """Number of weighted cells (entries of ``cap``)."""
         return int(self.cap.size)
 
 
 @dataclass
 class FirstOrderOutcome:
+    """What the first-order solver returns: status, the point x [m, K] (None on numerical_error), f there (mu_final
+    smoothing), iterations, wall time (s) and f after every iteration."""
+
     status: str  # "optimal", "iteration_limit" or "numerical_error"
     x: np.ndarray | None  # [m, K]
     objective: float  # f at x (mu_final smoothing)
@@ -111,6 +115,9 @@ class Program:
         self.capped = np.isfinite(t.cap)
 
     def parts(self, x, mu):
+        """(f, arg, h, d_se, beta) at shares x [m, K] with smoothing ``mu``: f; arg = 1 + snr + tail + I and h (se_lb
+        = se_coef h), both [m, K]; d_se [m, K], the derivative of the capped log SE in log se_lb; beta [n_cells], the
+        derivative of cap_c at each cell's P_c. None where some h <= 0."""
         t = self.t
         i_var = np.asarray(self.sT @ x)
         arg = self.base + i_var
@@ -136,6 +143,7 @@ class Program:
         return f, arg, h, d_se, beta
 
     def value(self, x, mu):
+        """f at shares x [m, K] with smoothing ``mu``; -inf where it is undefined (parts is None) or not finite."""
         out = self.parts(x, mu)
         return -np.inf if out is None or not np.isfinite(out[0]) else out[0]
 

@@ -19,12 +19,19 @@ from __future__ import annotations
 
 import heapq
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
 
 
 @dataclass(frozen=True)
 class RachParams:
+    """Parameters of one random-access pool (simulate): PRACH period, preambles per occasion, maximum preamble
+    transmissions, maximum backoff, slot length and gNB / UE processing per message, s."""
+
     period_s: float = 0.08
     n_preambles: int = 54
     max_transmissions: int = 10
@@ -38,7 +45,9 @@ class RachParams:
         return 4 * self.slot_s + 2 * np.asarray(rtt_s) + 2 * self.gnb_processing_s + self.ue_processing_s
 
 
-def rach_params(cfg, handover: bool) -> RachParams:
+def rach_params(cfg: Config, handover: bool) -> RachParams:
+    """RachParams of a scenario ([access], [kpi] processing times, time.slot_s): the handover preamble pool when
+    ``handover``, else the initial-access one."""
     a, k = cfg.access, cfg.kpi
     return RachParams(period_s=a.prach_period_ms / 1e3,
                       n_preambles=a.preambles_handover if handover else a.preambles_initial,
@@ -49,6 +58,9 @@ def rach_params(cfg, handover: bool) -> RachParams:
 
 @dataclass(frozen=True)
 class RachResult:
+    """Outcome of simulate, [ue] each: success, preamble transmissions made, completion time and latency (s, nan on
+    failure), attempts that collided."""
+
     success: np.ndarray  # [ue] bool
     attempts: np.ndarray  # [ue] preamble transmissions made
     done_s: np.ndarray  # [ue] completion time of the successful attempt (nan on failure)

@@ -84,6 +84,7 @@ class PlanarArray:
 
     @property
     def n_elements(self) -> int:
+        """Number of elements Mx My."""
         return self.nx * self.ny
 
     @property
@@ -102,6 +103,8 @@ class PlanarArray:
         return self.element.gain_lin(u, v, w) * self.array_factor_lin(u, v, u0, v0)
 
     def gain_db(self, u, v, w, u0, v0):
+        """Array power gain (dBi) toward direction cosines (u, v, w) of a beam steered to (u0, v0); -inf where it is
+        0. Broadcasts over all inputs."""
         with np.errstate(divide="ignore"):
             return 10.0 * np.log10(self.gain_lin(u, v, w, u0, v0))
 
@@ -157,6 +160,8 @@ class CircularAperture:
 
     @property
     def ka(self) -> float:
+        """k a with k = 2 pi carrier_hz / c and a = radius_m (dimensionless): the scale of k a sin theta in the J1
+        pattern."""
         return 2.0 * np.pi * self.carrier_hz / 299_792_458.0 * self.radius_m
 
     def pattern_lin(self, theta_rad):

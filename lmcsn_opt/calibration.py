@@ -20,12 +20,16 @@ Every beam has the same EIRP density: P_tx = density + 10 log10(W_beam / MHz) - 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import channel, seeds
 from .antenna import CircularAperture, array_from_config
 from .constants import BOLTZMANN_DBW_PER_K_HZ
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
 
 EARTH_RADIUS_M = 6371e3  # TR 38.811 section 6.6.2 (spherical Earth of the slant-range formula)
 
@@ -62,6 +66,9 @@ def hex_grid(n_tiers: int, spacing_rad: float) -> BeamGrid:
 
 @dataclass(frozen=True)
 class CalibrationResult:
+    """The UEs of the calibration layout (run): coupling loss, geometry SIR and SINR (dB) and serving beam, [ue]
+    each; the beam grid and the 3 dB beamwidth (deg)."""
+
     coupling_loss_db: np.ndarray  # [ue]
     sir_db: np.ndarray  # [ue]
     sinr_db: np.ndarray  # [ue]
@@ -70,7 +77,7 @@ class CalibrationResult:
     hpbw_deg: float
 
 
-def _antenna(cfg):
+def _antenna(cfg: Config):
     c = cfg.calibration
     f = cfg.radio.carrier_ghz * 1e9
     if c.antenna == "circular_aperture":
@@ -84,7 +91,7 @@ def _antenna(cfg):
     return arr, 2.0 * t3, arr.peak_gain_dbi
 
 
-def run(cfg, n_ues: int | None = None) -> CalibrationResult:
+def run(cfg: Config, n_ues: int | None = None) -> CalibrationResult:
     """Drop the UEs and compute coupling loss, geometry SIR and SINR of the calibration layout."""
     c = cfg.calibration
     f = cfg.radio.carrier_ghz * 1e9
@@ -173,11 +180,12 @@ def _gains(ant, p, sat, x_ax, y_ax, w_ax, grid: BeamGrid, gmax_dbi: float):
 
 
 def percentiles(x) -> dict:
+    """{p5, p50, p95} of the samples x, as floats (summary's --json contract)."""
     p5, p50, p95 = np.percentile(np.asarray(x, dtype=float), [5, 50, 95])
     return {"p5": float(p5), "p50": float(p50), "p95": float(p95)}
 
 
-def summary(cfg, res: CalibrationResult) -> dict:
+def summary(cfg: Config, res: CalibrationResult) -> dict:
     """The --json contract: coupling_loss_db, sir_db, sinr_db, each {p5, p50, p95}; plus the reference and
     the differences where the study gives one."""
     c = cfg.calibration
@@ -195,7 +203,7 @@ def summary(cfg, res: CalibrationResult) -> dict:
             "beam_spacing_deg": float(np.degrees(res.grid.spacing_rad))}
 
 
-def write_figure(cfg, res: CalibrationResult, path) -> None:
+def write_figure(cfg: Config, res: CalibrationResult, path) -> None:
     """CDFs of the coupling loss and the geometry SINR with the reference percentiles marked."""
     import matplotlib
 

@@ -56,6 +56,9 @@ def _percentiles(x) -> dict[str, float]:
 
 
 def cmd_geometry(args) -> int:
+    """`lmcsn geometry`: per snapshot of a scenario the target and interfering satellites and the N-asset coverage
+    (p5 / p50 / p95), a text table or --json; a warning on stderr for an incomplete ring. Returns 0; a bad study,
+    scenario or --snapshots raises ConfigError (exit code 2)."""
     from . import orbits, snapshot
 
     cfg = load_study(args.study).scenario(args.scenario)
@@ -88,6 +91,9 @@ def cmd_geometry(args) -> int:
 
 
 def cmd_link_budget(args) -> int:
+    """`lmcsn link-budget`: the analytical link budget (link_budget.FIELDS) of a service or broadcast beam at
+    --elevation-deg, a text table or --json. Returns 0; a bad study or an elevation outside (0, 90] raises
+    ConfigError (exit code 2)."""
     from .link_budget import FIELDS, link_budget
 
     cfg = load_study(args.study).scenario(args.scenario)
@@ -106,6 +112,8 @@ def cmd_link_budget(args) -> int:
 
 
 def cmd_run(args) -> int:
+    """`lmcsn run`: study_run.run_study with the command line's options (simulation, tables, figures, optional
+    results page). Returns 0; a bad input raises ConfigError (exit code 2)."""
     run_study(args.study, scenario=args.scenario, schemes=args.schemes, snapshots=args.snapshots, out=args.out,
               workers=args.workers, backend=args.backend, resume=bool(args.resume), overwrite=bool(args.overwrite),
               results=args.results, checkpoint_every=args.checkpoint_every, max_memory_gb=args.max_memory_gb,
@@ -125,6 +133,9 @@ def _results_command(args, manifest: dict) -> str:
 
 
 def cmd_report(args) -> int:
+    """`lmcsn report`: every table and figure (and the --results page) of a run directory regenerated from its stored
+    records, the manifest marked complete, the KPI table printed unless --quiet. Returns 0; a directory that is not a
+    complete run raises ConfigError (exit code 2)."""
     import datetime as dt
     from pathlib import Path
 
@@ -149,6 +160,8 @@ def cmd_report(args) -> int:
 
 
 def cmd_export(args) -> int:
+    """`lmcsn export`: a run's tables as CSV or Parquet files in --out (default RUN_DIR/export). Returns 0; a missing
+    pandas / pyarrow, a bad run directory or an unwritable --out raises ConfigError (exit code 2)."""
     from pathlib import Path
 
     from . import results
@@ -171,6 +184,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_solvers(args) -> int:
+    """`lmcsn solvers`: every solver, whether it is installed and the formulations that can take it. Returns 0."""
     from .compare import formulations, suitable_solvers
     from .solvers import SOLVERS, installed_solvers
 
@@ -184,6 +198,9 @@ def cmd_solvers(args) -> int:
 
 
 def cmd_matrices(args) -> int:
+    """`lmcsn matrices`: each snapshot's gain, received-SNR and coupling matrices (.npz) and Parquet tables in --out,
+    with a manifest. Returns 0; a bad study or --snapshots, no pyarrow, or an --out that is not new, empty or an
+    earlier `lmcsn matrices` output raises ConfigError (exit code 2)."""
     import datetime as dt
     import shutil
     from pathlib import Path
@@ -234,6 +251,8 @@ def cmd_matrices(args) -> int:
 
 
 def cmd_compare(args) -> int:
+    """`lmcsn compare`: formulations x solvers on the same snapshots (compare.compare) into solvers.csv/md/tex and a
+    manifest in --out. Returns 0; a bad study, --snapshots, formulation or solver raises ConfigError (exit code 2)."""
     import datetime as dt
     from pathlib import Path
 
@@ -275,6 +294,9 @@ def cmd_compare(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
+    """`lmcsn calibrate`: the TR 38.821 calibration layout (calibration.run): coupling loss, geometry SIR and SINR
+    percentiles beside the reference, text or --json, and the CDF figure unless --no-figure (skipped with a warning
+    without matplotlib). Returns 0; a bad study or unwritable --out raises ConfigError (exit code 2)."""
     from pathlib import Path
 
     from . import calibration
@@ -319,6 +341,9 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_validate(args) -> int:
+    """`lmcsn validate`: every check of lmcsn_opt.validate over --snapshots snapshots of the reference study, a
+    markdown table or --json. Returns 0 when no check fails, else 1; --snapshots outside 1 .. 600 raises ConfigError
+    (exit code 2)."""
     from . import validate
 
     if not 1 <= args.snapshots <= 600:
@@ -344,6 +369,8 @@ def _sub(sub, name: str, help_: str, examples: list[str]):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `lmcsn` argument parser: every subcommand with its options and examples, each with ``func`` set to its
+    cmd_* function."""
     from . import __version__
 
     p = _Parser(prog="lmcsn", description="LEO mega-constellation network toolkit: physical layer, beam illumination"
@@ -479,6 +506,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run `lmcsn` with ``argv`` (default sys.argv[1:]) and return the exit code: the subcommand's, 2 with one
+    "lmcsn: error:" line for a ConfigError, 128 + the signal number after SIGINT or SIGTERM."""
     from .freed_memory import keep_freed_memory
 
     args = build_parser().parse_args(argv)

@@ -17,11 +17,16 @@ Combinations a solver cannot take (not among the scheme's ``suitable_solvers``) 
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import orbits, snapshot, traffic
 from .scheme import SolveInfo, registry
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
+    from .snapshot import Snapshot
 
 SOLVER_HEADER = ("scenario", "formulation", "solver", "snapshot", "status", "objective", "bound", "gap", "compile_s",
                  "solve_s", "iterations")
@@ -47,7 +52,7 @@ def suitable_solvers(name: str) -> tuple[str, ...]:
     return tuple(choices() if callable(choices) else choices)
 
 
-def _row(cfg, form, solver, k, info: SolveInfo) -> dict:
+def _row(cfg: Config, form, solver, k, info: SolveInfo) -> dict:
     gap = (info.bound - info.objective) / abs(info.bound) if np.isfinite(info.bound) and info.bound != 0 \
         and np.isfinite(info.objective) else float("nan")
     return {"scenario": cfg.scenario, "formulation": form, "solver": solver, "snapshot": k, "status": info.status,
@@ -55,7 +60,7 @@ def _row(cfg, form, solver, k, info: SolveInfo) -> dict:
             "solve_s": info.solve_s, "iterations": info.iterations}
 
 
-def compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int = 150, progress=None,
+def compare(cfg: Config, formulations, solvers, n_snapshots: int, milp_cells: int = 150, progress=None,
             verbose: bool | None = None) -> list[dict]:
     """Rows of SOLVER_HEADER. ``verbose``: show the solvers' own output on stdout (True), hide it (False),
     or leave the setting as it is (None: hidden unless LMCSN_SOLVER_VERBOSE=1; lmcsn_opt.solvers)."""
@@ -67,7 +72,7 @@ def compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int = 150,
         return _compare(cfg, formulations, solvers, n_snapshots, milp_cells, progress)
 
 
-def _decide_rows(cfg, name: str, snap, solvers, cache: dict) -> list[tuple[str, str, SolveInfo]]:
+def _decide_rows(cfg: Config, name: str, snap: Snapshot, solvers, cache: dict) -> list[tuple[str, str, SolveInfo]]:
     """One decision per suitable solver, the scheme's ``solver`` option set to it (built once per solver)."""
     entry = registry()[name]
     base = cfg.scheme_options.get(name) or entry.options()
@@ -84,7 +89,7 @@ def _decide_rows(cfg, name: str, snap, solvers, cache: dict) -> list[tuple[str, 
     return rows
 
 
-def _compare(cfg, formulations, solvers, n_snapshots: int, milp_cells: int, progress) -> list[dict]:
+def _compare(cfg: Config, formulations, solvers, n_snapshots: int, milp_cells: int, progress) -> list[dict]:
     reg = registry()
     scene = snapshot.build_scene(cfg)
     ues = traffic.drop_ues(scene)
@@ -117,6 +122,7 @@ def _fmt(v) -> str:
 
 
 def solvers_csv(rows) -> str:
+    """solvers.csv: the SOLVER_HEADER line, then one line per row of compare (numbers to 6 significant digits)."""
     import csv
     import io
 
@@ -147,6 +153,8 @@ def summary(rows) -> list[dict]:
 
 
 def solvers_markdown(rows) -> str:
+    """solvers.md: per scenario, formulation and solver (summary), the solves, share optimal, solve time p50 / p95,
+    median gap and statuses."""
     lines = ["# Solver comparison", "",
              "Per formulation and solver over the snapshots: share of optimal solves, solve time",
              "(median, p95) and median gap of the feasible (rounded or integer) solution to the bound.", "",
@@ -159,6 +167,7 @@ def solvers_markdown(rows) -> str:
 
 
 def solvers_latex(rows) -> str:
+    """solvers.tex: the table of solvers_markdown without the statuses, as a booktabs tabular."""
     def tex(x):
         return str(x).replace("_", r"\_").replace("%", r"\%").replace("@", r"@")
 

@@ -52,6 +52,8 @@ _MISSING = object()
 
 @dataclass(frozen=True)
 class StudySection:
+    """The [study] section: name, seed, epoch and description of the study."""
+
     name: str = option("study", "Study name, used in reports.")
     seed: int = option(1, "Study seed; every random draw derives from it (SeedSequence spawning).", lo=0)
     epoch_utc: str = option("2025-01-01T00:00:00Z", "UTC epoch of the Walker elements and of t = 0 (ISO 8601).",
@@ -61,6 +63,8 @@ class StudySection:
 
 @dataclass(frozen=True)
 class ConstellationSection:
+    """The [constellation] section: the Walker pattern and its geometry, and the orbit propagator."""
+
     pattern: str = option("walker_delta", "Walker pattern (RAAN spread 360 deg for delta, 180 deg for star).",
                         choices=("walker_delta", "walker_star"))
     planes: int = option(60, "Number of orbital planes P.", lo=1, hi=1000)
@@ -78,6 +82,8 @@ class ConstellationSection:
 
 @dataclass(frozen=True)
 class TimeSection:
+    """The [time] section: snapshots, snapshot and slot lengths, start offset, warm-up snapshots and drops."""
+
     n_snapshots: int = option(600, "Number of snapshots S.", lo=1, hi=1_000_000)
     snapshot_s: float = option(10.0, "Snapshot length; topology is frozen inside a snapshot.", "s", lo=0.0,
                                lo_open=True)
@@ -97,6 +103,9 @@ class TimeSection:
 
 @dataclass(frozen=True)
 class RadioSection:
+    """The [radio] section: carrier, bandwidth, UE G/T, losses and shadow fading, elevation mask, the array element
+    pattern and where the EIRP density holds."""
+
     carrier_ghz: float = option(3.65, "Carrier frequency f0.", "GHz", lo=0.1, hi=100.0)
     bandwidth_mhz: float = option(30.0, "Channel bandwidth W.", "MHz", lo=0.0, lo_open=True, hi=10000.0)
     ue_g_over_t_db_per_k: float = option(-33.62, "UE figure of merit G/T (antenna gain over system noise temperature).",
@@ -137,6 +146,9 @@ class RadioSection:
 
 @dataclass(frozen=True)
 class BeamSection:
+    """A beam section ([service_beams] or [broadcast_beams]): beams per satellite, array size, EIRP density and the
+    H3 resolution of the cells aimed at."""
+
     beams_per_satellite: int = option(50, "Maximum number of simultaneously lit beams per satellite.", lo=1, hi=10000)
     array_x: int = option(20, "Array elements along the satellite x axis (along-track).", lo=1, hi=1024)
     array_y: int = option(20, "Array elements along the satellite y axis (cross-track).", lo=1, hi=1024)
@@ -151,6 +163,9 @@ def _broadcast_defaults():
 
 @dataclass(frozen=True)
 class AreaSection:
+    """The [area] section: the target latitude / longitude box and the width of the ring of margin service cells
+    around it (background beams)."""
+
     lat_min_deg: float = option(25.0, "Target area: southern latitude.", "deg", lo=-90.0, hi=90.0)
     lat_max_deg: float = option(45.0, "Target area: northern latitude.", "deg", lo=-90.0, hi=90.0)
     lon_min_deg: float = option(90.0, "Target area: western longitude.", "deg", lo=-180.0, hi=180.0)
@@ -162,6 +177,9 @@ class AreaSection:
 
 @dataclass(frozen=True)
 class CellsSection:
+    """The [cells] section: sample points per cell, candidate links, the N-asset threshold, hotspots and the
+    full-ring check."""
+
     sample_resolution_offset: int = option(1, "UE sample points per cell: centres of the H3 children this many"
                                          " resolutions finer (0: the centre only, 1: 7 points, 2: 49).", lo=0, hi=3)
     candidate_satellites_per_cell: int = option(5, "Candidate serving links per target service cell: its highest-"
@@ -175,6 +193,8 @@ class CellsSection:
 
 @dataclass(frozen=True)
 class TrafficSection:
+    """The [traffic] section: traffic model, UEs per cell, sessions and what becomes of unserved bits."""
+
     model: str = option("poisson_sessions", "Traffic model: Poisson sessions of fixed-size packets, or full buffer.",
                       choices=("poisson_sessions", "full_buffer"))
     ue_per_hotspot_cell: int = option(500, "UEs per hotspot service cell.", lo=0)
@@ -193,6 +213,9 @@ class TrafficSection:
 
 @dataclass(frozen=True)
 class AccessSection:
+    """The [access] section: PRACH period, preamble pools, preamble transmissions, attachment and backoff of random
+    access."""
+
     prach_period_ms: float = option(80.0, "PRACH occasion period.", "ms", lo=0.0, lo_open=True)
     preambles_handover: int = option(10, "Contention preambles reserved for handover per occasion.", lo=1)
     preambles_initial: int = option(54, "Contention preambles for initial access per occasion.", lo=1)
@@ -205,6 +228,9 @@ class AccessSection:
 
 @dataclass(frozen=True)
 class UserPlaneSection:
+    """The [user_plane] section: association, interference avoidance, frame and window lengths, the PF scheduler, the
+    link-to-rate model and the background beams."""
+
     exclusion_distance_km: float = option(51.0, "Cells whose centres are closer than this are adjacent for the"
                                         " avoidance rule. Default: the first-null radius of a 20x20"
                                         " half-wavelength beam at nadir from 508 km (the immediate H3 res-4"
@@ -252,6 +278,9 @@ class UserPlaneSection:
 
 @dataclass(frozen=True)
 class KpiSection:
+    """The [kpi] section: the peak-rate formula's parameters (its numerology also the SSB RSRP's), the HARQ BLER and
+    the processing times of the latency KPIs."""
+
     peak_layers: int = option(1, "MIMO layers in the peak-rate formula (TS 38.306 section 4.1.2).", lo=1, hi=8)
     peak_modulation_order: int = option(6, "Modulation order Q_m of the peak rate (6 = 64QAM, 8 = 256QAM).",
                                       choices=(2, 4, 6, 8))
@@ -269,6 +298,8 @@ class KpiSection:
 
 @dataclass(frozen=True)
 class MobilitySection:
+    """The [mobility] section: handover time limit, event A4, condition T1, SSB period and radio link failure."""
+
     handover_time_limit_s: float = option(1.0, "Time from the start of a handover (snapshot start for nearest, the"
                                         " source's loss of SSB for ssb_plan_nearest) within which the UE must"
                                         " complete random access on the target; later is a failure (T310-like).",
@@ -297,6 +328,9 @@ CONTROL_PLANE_SCHEMES = ("nearest", "ssb_plan_nearest")
 
 @dataclass(frozen=True)
 class SchemesSection:
+    """The [schemes] section: modules registering schemes, the user-plane schemes, the scheduler and the
+    control-plane schemes."""
+
     modules: tuple = option([], "Python modules to import before the study is checked: each registers its own"
                             " schemes (docs/EXTENDING.md). Importable from the run's processes: installed, or on"
                             " PYTHONPATH. Installed packages can instead declare an entry point in the group"
@@ -391,6 +425,8 @@ class Config:
 
     @property
     def raan_spread_deg(self) -> float:
+        """RAAN spread of the planes, deg: constellation.raan_spread_deg, by default 360 (walker_delta) or 180
+        (walker_star)."""
         c = self.constellation
         if c.raan_spread_deg is not None:
             return c.raan_spread_deg
@@ -398,6 +434,7 @@ class Config:
 
     @property
     def epoch(self) -> _dt.datetime:
+        """study.epoch_utc as a UTC datetime: the epoch of the Walker elements and of t = 0."""
         return _parse_datetime(self.study.epoch_utc)
 
 

@@ -20,11 +20,16 @@ r_i(t) / R_i; R_i <- (1 - 1/t_c) R_i + served_rate_i / t_c for every UE each slo
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .inbeam import pf_shares
 from .linkrate import lit_rx_rows, spectral_efficiency
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
+    from .snapshot import Snapshot
 
 FLOAT = np.float32
 PF_AVG_FLOOR_BPS = 1e-3  # PF averages of long-idle UEs decay towards 0; the floor keeps r / R finite
@@ -41,7 +46,7 @@ class FrameRadio:
     beam_slots: int  # (slot, beam) pairs lit on target cells in one frame
 
 
-def frame_radio(snap, decision) -> FrameRadio:
+def frame_radio(snap: Snapshot, decision) -> FrameRadio:
     """Interference per frame slot and the serving link of every lit target cell."""
     alpha = decision.alpha
     F = alpha.shape[0]
@@ -117,7 +122,8 @@ class FullBuffer:
     ue_count: np.ndarray  # [cell, point] UEs at each sample point
 
 
-def slot_rates(snap, decision, radio: FrameRadio, f: int, cells: np.ndarray, points: np.ndarray) -> np.ndarray:
+def slot_rates(snap: Snapshot, decision, radio: FrameRadio, f: int, cells: np.ndarray,
+               points: np.ndarray) -> np.ndarray:
     """Rate (bit/s) in frame slot f of a UE at sample point ``points`` of cell ``cells`` (arrays of one
     shape; 0 where the cell is unlit): W * band share * SE(S(l, p) * power share / (1 + I(f, c)))."""
     cfg = snap.scene.cfg
@@ -133,7 +139,7 @@ def slot_rates(snap, decision, radio: FrameRadio, f: int, cells: np.ndarray, poi
     return out
 
 
-def group_slot_rates(snap, decision, radio: FrameRadio, gcell: np.ndarray, gpoint: np.ndarray) -> np.ndarray:
+def group_slot_rates(snap: Snapshot, decision, radio: FrameRadio, gcell: np.ndarray, gpoint: np.ndarray) -> np.ndarray:
     """[frame slot, group] rate in every frame slot of a UE at sample point gpoint[g] of cell gcell[g]."""
     F = radio.serve_link.shape[0]
     rate_g = np.empty((F, gcell.size))
@@ -142,7 +148,7 @@ def group_slot_rates(snap, decision, radio: FrameRadio, gcell: np.ndarray, gpoin
     return rate_g
 
 
-def ue_slot_rates(snap, decision, radio: FrameRadio, cell: np.ndarray, point: np.ndarray) -> np.ndarray:
+def ue_slot_rates(snap: Snapshot, decision, radio: FrameRadio, cell: np.ndarray, point: np.ndarray) -> np.ndarray:
     """[frame slot, ue] rate of UE i (at sample point point[i] of cell cell[i]) in every frame slot: computed
     once per (cell, sample point) group (UEs there share their rates) and gathered per UE."""
     P = snap.scene.n_points
@@ -150,7 +156,7 @@ def ue_slot_rates(snap, decision, radio: FrameRadio, cell: np.ndarray, point: np
     return np.take(group_slot_rates(snap, decision, radio, gkey // P, gkey % P), inv.ravel(), axis=1)
 
 
-def full_buffer(snap, decision, radio: FrameRadio, ues) -> FullBuffer:
+def full_buffer(snap: Snapshot, decision, radio: FrameRadio, ues) -> FullBuffer:
     """Full-buffer throughput of a decision without a slot loop: with every UE backlogged and rates that
     repeat with the frame, proportional fair converges to equal time shares (Kelly 1997; the PF
     optimum sum_i log R_i over time shares with static rates), so in each frame slot a lit cell's time
@@ -174,7 +180,7 @@ def full_buffer(snap, decision, radio: FrameRadio, ues) -> FullBuffer:
     return FullBuffer((cnt * rate).sum(axis=1), rate, cnt.astype(np.int32))
 
 
-def window_slots(cfg, F: int, serve_link: np.ndarray, active_cells: np.ndarray) -> int:
+def window_slots(cfg: Config, F: int, serve_link: np.ndarray, active_cells: np.ndarray) -> int:
     """Slots simulated for a snapshot: whole frames, at least user_plane.window_slots, grown until every
     lit cell gets lit_slots_per_ue lit slots per UE with data (so PF can reach each backlogged UE),
     capped by max_window_slots and by the snapshot itself; never fewer than one frame."""
@@ -192,7 +198,7 @@ def window_slots(cfg, F: int, serve_link: np.ndarray, active_cells: np.ndarray) 
     return int(max(np.ceil(need / F), 1) * F)
 
 
-def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndarray | None = None,
+def evaluate(snap: Snapshot, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndarray | None = None,
              arrived_bits: np.ndarray | None = None) -> EvalResult:
     """Run the PF scheduler over the window for one decision. required_bits [ue]: the bits each UE may be
     served (its queue; inf = full buffer). arrived_bits [ue]: the bits arriving in the snapshot, whose
@@ -242,7 +248,7 @@ def evaluate(snap, decision, ues, required_bits: np.ndarray, pf_avg_bps: np.ndar
                    full_buffer(snap, decision, radio, ues), arrived_bits)
 
 
-def _result(snap, radio, ues, required_bits, served, active_s, avg, fb, arrived_bits=None) -> EvalResult:
+def _result(snap: Snapshot, radio, ues, required_bits, served, active_s, avg, fb, arrived_bits=None) -> EvalResult:
     T = snap.scene.cfg.time.snapshot_s
     arr = required_bits if arrived_bits is None else arrived_bits
     req_cell = np.bincount(ues.cell, weights=np.where(np.isinf(arr), 0.0, arr), minlength=snap.scene.n_cells)
@@ -258,7 +264,7 @@ def _result(snap, radio, ues, required_bits, served, active_s, avg, fb, arrived_
     )
 
 
-def explicit_full_buffer(snap, decision, ues, n_slots: int) -> np.ndarray:
+def explicit_full_buffer(snap: Snapshot, decision, ues, n_slots: int) -> np.ndarray:
     """[cell] full-buffer throughput (bit/s) from the explicit PF slot loop over n_slots slots, every UE
     backlogged: the reference that full_buffer's equal-time-share shortcut is held against."""
     cfg = snap.scene.cfg
@@ -270,7 +276,7 @@ def explicit_full_buffer(snap, decision, ues, n_slots: int) -> np.ndarray:
     return np.bincount(ues.cell, weights=served, minlength=snap.scene.n_cells) / (n_slots * cfg.time.slot_s)
 
 
-def full_buffer_check(snap, decision, ues, cells: np.ndarray, n_frames: int = 200):
+def full_buffer_check(snap: Snapshot, decision, ues, cells: np.ndarray, n_frames: int = 200):
     """full_buffer's shortcut and the explicit PF slot loop (n_frames frames) on the UEs of ``cells``
     (cells do not interact in PF, so a sample of cells suffices): ([cell] shortcut, [cell] explicit), bit/s."""
     sub = ues.subset(np.isin(ues.cell, cells))
@@ -338,8 +344,8 @@ def pf_schedule(rate: np.ndarray, cell: np.ndarray, remaining: np.ndarray, avg: 
     return a_served, a_active, a_avg
 
 
-def pf_schedule_events(snap, decision, radio: FrameRadio, cell: np.ndarray, point: np.ndarray, remaining: np.ndarray,
-                       avg: np.ndarray, n_slots: int):
+def pf_schedule_events(snap: Snapshot, decision, radio: FrameRadio, cell: np.ndarray, point: np.ndarray,
+                       remaining: np.ndarray, avg: np.ndarray, n_slots: int):
     """PF over n_slots slots, UE i at sample point point[i] of cell cell[i] with remaining[i] bits (inf:
     backlogged; consumed): kernels.pf_events, the scheduler of pf_schedule run event by event (the rates of
     a (cell, point) group are shared, the averages decay together). Returns (served bits [ue], slots with

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -12,8 +13,12 @@ from . import kpi, seeds
 from .store import atomic_write_bytes
 from .tables import fmt_value
 
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .snapshot import Scene
+
 
 def pyplot():
+    """matplotlib.pyplot on the non-interactive Agg backend, imported on first use (ImportError without matplotlib)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -38,7 +43,7 @@ def save_figure(fig, path: Path, dpi: int = 110, bbox_inches: str | None = "tigh
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _cell_polys(scene):
+def _cell_polys(scene: Scene):
     from . import cells as cellmod
 
     return [cellmod.boundary_deg(c)[:, ::-1] for c in scene.cells]  # (lon, lat)
@@ -197,7 +202,7 @@ def _spread(vals) -> str:
             f" max {fmt_value(v.max(), 3)}")
 
 
-def cell_map(path: Path, scene, polys, vals, title: str, cbar_label: str, ratio: bool) -> dict:
+def cell_map(path: Path, scene: Scene, polys, vals, title: str, cbar_label: str, ratio: bool) -> dict:
     """A map of one value per target cell: ``ratio`` values on a fixed [0, 1] colour scale, others on their
     own range; the spread of the values in the title; cells without a value grey; coastlines and borders
     when available (map_boundaries). Returns {"clim", "spread", "nan_cells", "boundaries"}."""
@@ -255,7 +260,7 @@ def write_study_figures(out: Path, curves, captions: dict | None = None) -> list
     return [fname]
 
 
-def sampled_cells(scene, n: int = 10) -> np.ndarray:
+def sampled_cells(scene: Scene, n: int = 10) -> np.ndarray:
     """Cells for the required-vs-offered figure: up to half hotspots, the rest random (seeded)."""
     rng = seeds.rng_for(scene.cfg.study.seed, seeds.SCENE, seeds.FIGURE_CELLS)
     hot = scene.hotspots[: n // 2]

@@ -124,6 +124,8 @@ class SatelliteSets:
 
     @property
     def ring_complete(self) -> bool:
+        """Whether the full-ring check holds: every ring neighbour of the target satellites is an interfering
+        satellite."""
         return self.ring_missing.size == 0
 
 

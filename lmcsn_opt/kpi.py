@@ -7,10 +7,14 @@ as documented) in the KPI's reporting unit; ``summarise`` turns samples into p5/
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .constants import SPEED_OF_LIGHT_MPS
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
 
 
 @dataclass(frozen=True)
@@ -92,6 +96,7 @@ def handover_failure_rate(cp_recs) -> np.ndarray:
 
 
 def cp_samples(kpi_id: str, cp_recs) -> np.ndarray:
+    """Samples of one control-plane KPI (CP_KPI_IDS) by id, from CpRecords; KeyError for another id."""
     return {"access_success_probability": access_success_probability, "access_capacity": access_capacity,
             "mobility_interruption_time": mobility_interruption_time,
             "handover_failure_rate": handover_failure_rate}[kpi_id](cp_recs)
@@ -170,7 +175,7 @@ def n_prb(bandwidth_mhz: float, scs_khz: float) -> int:
     return int(np.floor(0.9 * bandwidth_mhz * 1e3 / (12 * scs_khz)))
 
 
-def peak_data_rate(cfg) -> np.ndarray:
+def peak_data_rate(cfg: Config) -> np.ndarray:
     """Analytical peak rate (Mbit/s), TS 38.306 section 4.1.2:
     1e-6 * v_layers * Q_m * f * R_max * N_PRB * 12 / T_s * (1 - OH), R_max = 948/1024, f = 1,
     T_s = 1e-3 / (14 * 2^mu). One sample."""
@@ -230,7 +235,7 @@ def energy_efficiency(recs) -> np.ndarray:
     return np.array([r.delivered_bits / r.energy_j if r.energy_j > 0 else np.nan for r in recs])
 
 
-def user_plane_latency(recs, cfg) -> np.ndarray:
+def user_plane_latency(recs, cfg: Config) -> np.ndarray:
     """Analytical one-way DL user-plane latency over the radio interface (ms), regenerative payload;
     samples over lit cells x snapshots:
     t_gNB + (0.5 + wait) slot + 1 slot + d/c + t_UE + p_BLER * (t_UE + 1 slot + d/c + t_gNB + wait slots
@@ -248,7 +253,7 @@ def user_plane_latency(recs, cfg) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def control_plane_latency(recs, cfg) -> np.ndarray:
+def control_plane_latency(recs, cfg: Config) -> np.ndarray:
     """Analytical idle-to-connected latency (ms) with 4-step random access and RRC setup (TS 38.300
     section 9.2.6); samples over cells x snapshots, d = one-way delay to the highest-elevation satellite:
     T_PRACH / 2 + (slot + d) [Msg1] + (t_gNB + slot + d) [RAR] + (t_UE + slot + d) [Msg3 RRC request]
@@ -260,7 +265,7 @@ def control_plane_latency(recs, cfg) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def samples(kpi: str, recs, cfg, area_m2: float) -> np.ndarray:
+def samples(kpi: str, recs, cfg: Config, area_m2: float) -> np.ndarray:
     """Samples of one KPI by id."""
     if kpi == "n_asset_coverage":
         return n_asset_coverage(recs)
@@ -345,4 +350,5 @@ def hop_wait_slots(lit: np.ndarray) -> np.ndarray:
 
 
 def delay_s(slant_m) -> np.ndarray:
+    """One-way propagation delay (s, float64) over slant ranges (m)."""
     return np.asarray(slant_m, dtype=float) / SPEED_OF_LIGHT_MPS

@@ -9,6 +9,8 @@ C/N = EIRP - FSPL - L_atm - shadow margin - L_scint_other + G/T - k - 10 log10(W
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from . import channel, geometry
@@ -16,11 +18,14 @@ from .antenna import array_from_config
 from .constants import BOLTZMANN_DBW_PER_K_HZ
 from .snapshot import beam_power_w
 
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
+
 FIELDS = ("slant_range_km", "fspl_db", "atmospheric_loss_db", "shadow_margin_db", "scintillation_and_other_db",
           "eirp_dbw", "eirp_density_dbw_per_mhz", "antenna_gain_dbi", "g_over_t_db_per_k", "bandwidth_hz", "cnr_db")
 
 
-def link_budget(cfg, elevation_deg: float, beam: str = "service") -> dict[str, float]:
+def link_budget(cfg: Config, elevation_deg: float, beam: str = "service") -> dict[str, float]:
     """Link budget rows (keys FIELDS) for a UE at elevation_deg under a satellite of cfg."""
     r = cfg.radio
     beams = cfg.service_beams if beam == "service" else cfg.broadcast_beams

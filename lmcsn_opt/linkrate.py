@@ -6,12 +6,17 @@ Used by the evaluator (lmcsn_opt.evaluate) and by every scheme that needs a link
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
 
 __all__ = ["lit_rx_rows", "spectral_efficiency"]
 
 
-def spectral_efficiency(sinr_lin, cfg) -> np.ndarray:
+def spectral_efficiency(sinr_lin, cfg: Config) -> np.ndarray:
     """Spectral efficiency (bit/s/Hz) from linear SINR.
 
     tr36942_shannon: TR 36.942 Annex A.2: 0 below SINR_min; alpha log2(1 + SINR), capped at SE_max

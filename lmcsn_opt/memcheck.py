@@ -35,11 +35,15 @@ import functools
 import math
 import os
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .options import ConfigError
 from .scheme import registry
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config, Study
 
 GB = 1e9
 
@@ -123,6 +127,8 @@ class Counts:
 
 @dataclass(frozen=True)
 class Term:
+    """One term of an estimate: the config key(s) that drive it, their value, its bytes and what it is."""
+
     key: str  # the config key(s) that drive it
     value: object  # their value
     bytes: float
@@ -146,9 +152,11 @@ class MemoryEstimate:
 
     @property
     def total_gb(self) -> float:
+        """total_bytes in GB (10^9 bytes)."""
         return self.total_bytes / GB
 
     def summary(self) -> str:
+        """One line: the estimated peak (GB), its phase and the three largest drivers."""
         top = ", ".join(f"{k} ({v}): {b / GB:.2f} GB" for k, v, b in self.drivers[:3])
         return f"estimated peak {self.total_gb:.2f} GB ({self.phase}); largest: {top}"
 
@@ -220,7 +228,7 @@ def coverage_half_angle(altitude_km: float, elevation_deg: float) -> float:
     return float(coverage_half_angle_rad(altitude_km * 1e3, math.radians(elevation_deg)))
 
 
-def counts(cfg, n_snapshots: int | None = None) -> Counts:
+def counts(cfg: Config, n_snapshots: int | None = None) -> Counts:
     """The array sizes of a scenario, from its config alone (nothing large is allocated)."""
     from .cells import expand_box_deg
 
@@ -294,7 +302,7 @@ def _visible_share(box, theta: float, n: int = 16) -> float:
 
 # --- terms -------------------------------------------------------------------------------------------
 
-def _keys(cfg, k: Counts) -> dict:
+def _keys(cfg: Config, k: Counts) -> dict:
     """The config keys (and their values) that drive each kind of term."""
     c, t, a = cfg.constellation, cfg.traffic, cfg.area
     n_hot = min(cfg.cells.n_hotspots, k.n_cells)
@@ -316,7 +324,7 @@ def _keys(cfg, k: Counts) -> dict:
     }
 
 
-def snapshot_terms(cfg, k: Counts) -> list[Term]:
+def snapshot_terms(cfg: Config, k: Counts) -> list[Term]:
     """Peak of building one snapshot (the largest of its phases), as terms."""
     K = _keys(cfg, k)
     ic = k.n_interf * k.n_cells
@@ -352,7 +360,7 @@ class ChainTerms:
     steps: list
 
 
-def chain_terms(cfg, k: Counts, up: list, cp: list) -> ChainTerms:
+def chain_terms(cfg: Config, k: Counts, up: list, cp: list) -> ChainTerms:
     """The terms of one chain (runner.StoredChain) with user-plane schemes ``up`` and control plane ``cp``."""
     K = _keys(cfg, k)
     t, T = cfg.traffic, cfg.time.snapshot_s
@@ -534,14 +542,14 @@ def _report_terms(k: Counts, K: dict, schemes: list, base: float) -> list[Term]:
                  "per-cell records, scene")]
 
 
-def estimate(cfg, schemes, workers: int = 1, n_snapshots: int | None = None) -> MemoryEstimate:
+def estimate(cfg: Config, schemes, workers: int = 1, n_snapshots: int | None = None) -> MemoryEstimate:
     """The estimate of `lmcsn run` of one scenario (cfg: a Config, e.g. load_study(path).scenario(name))
     with user-plane ``schemes`` and ``workers``."""
     return estimate_study(_OneStudy(cfg), [cfg.scenario], list(schemes), workers, n_snapshots)
 
 
 class _OneStudy:
-    def __init__(self, cfg):
+    def __init__(self, cfg: Config):
         self.cfg = cfg
 
     def scenario(self, name=None):
@@ -591,7 +599,7 @@ class _GB(float):
         return f"{_gb(float(self))} GB"
 
 
-def check(study, scenario_names, schemes, workers: int = 1, max_memory_gb: float | None = None, n_snapshots=None,
+def check(study: Study, scenario_names, schemes, workers: int = 1, max_memory_gb: float | None = None, n_snapshots=None,
           backend: str = "processes") -> MemoryEstimate:
     """Estimate `lmcsn run` (estimate_study) and raise ConfigError when the estimated peak exceeds
     ``max_memory_gb`` (default: available_bytes()). The error names the dominant config key(s), the

@@ -26,11 +26,16 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import access, seeds, traffic
 from .constants import SPEED_OF_LIGHT_MPS, db_to_lin
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
+    from .snapshot import Snapshot
 
 CONTROL_PLANE_SCHEMES = ("nearest", "ssb_plan_nearest")
 
@@ -61,7 +66,7 @@ class SsbPlan:
         return {f: getattr(self, f) for f in self.__dataclass_fields__}  # a lazy plan's computed, in field order
 
 
-def bcell_elevation(snap) -> np.ndarray:
+def bcell_elevation(snap: Snapshot) -> np.ndarray:
     """Elevation [interf, bcell] of every interfering satellite at every broadcast cell centre."""
     sc = snap.scene
     d = sc.bcell_pos_m[None, :, :] - snap.sat_pos_m[:, None, :]
@@ -69,7 +74,7 @@ def bcell_elevation(snap) -> np.ndarray:
     return np.arcsin(np.clip(-np.einsum("sbk,bk->sb", d, up) / np.linalg.norm(d, axis=-1), -1, 1))
 
 
-def _snap_cached(snap, key, make):
+def _snap_cached(snap: Snapshot, key, make):
     """make(), computed once per snapshot object and key: what both control-plane schemes of a chain need
     from the same snapshot (runner.step_schemes steps them one after the other on one Snapshot). Only the
     newest snapshot is kept (by weak reference, so a snapshot is never kept alive here)."""
@@ -89,7 +94,7 @@ def _snap_cached(snap, key, make):
 _CACHE: dict = {}
 
 
-def _bcell_order(snap):
+def _bcell_order(snap: Snapshot):
     """bcell_elevation and the satellites of every broadcast cell by decreasing elevation."""
     el = bcell_elevation(snap)
     return el, np.argsort(-el, axis=0)
@@ -136,7 +141,7 @@ def _sweep_slots(providers: np.ndarray, k_eff: int, B: int, n_rows: int) -> np.n
     return slot_of
 
 
-def _plan_beams(snap, n_providers: int):
+def _plan_beams(snap: Snapshot, n_providers: int):
     """The broadcast beams of ssb_plan: (providers, beam_row, beam_bcell, beam_role, beam_slot, n_slots)."""
     sc = snap.scene
     nb = sc.bcells.size
@@ -228,12 +233,12 @@ def _plan_sinr(sc, pos, axes, path_gain_lin, nz, beam_row, beam_bcell, beam_role
     return sinr, rsrp
 
 
-def _sinr_inputs(snap, beam_row):
+def _sinr_inputs(snap: Snapshot, beam_row):
     return (snap.scene, snap.sat_pos_m[beam_row], snap.sat_axes[beam_row], snap.path_gain_lin,
             _snap_cached(snap, "path_gain_nonzero", lambda: snap.path_gain_lin != 0))
 
 
-def ssb_plan(snap, n_providers: int) -> SsbPlan:
+def ssb_plan(snap: Snapshot, n_providers: int) -> SsbPlan:
     """Assign each broadcast cell to its n_providers nearest satellites, sweep each satellite's cells
     over SSB slots with beams_per_satellite broadcast beams per slot (secondary providers avoid the
     primary's slot where they can), and compute SSB-SINR and RSRP at every service cell."""
@@ -242,7 +247,7 @@ def ssb_plan(snap, n_providers: int) -> SsbPlan:
     return SsbPlan(beam_row, beam_bcell, beam_slot, providers, sinr, rsrp, n_slots)
 
 
-def _lazy_plan(snap, n_providers: int) -> SsbPlan:
+def _lazy_plan(snap: Snapshot, n_providers: int) -> SsbPlan:
     """ssb_plan, with its SSB-SINR and RSRP computed when first read (from copies of what it needs of the
     snapshot)."""
     providers, beam_row, beam_bcell, beam_role, beam_slot, n_slots = _plan_beams(snap, n_providers)
@@ -265,7 +270,7 @@ def _ids(sat_id: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def rsrp_dbm(snap) -> np.ndarray:
+def rsrp_dbm(snap: Snapshot) -> np.ndarray:
     """RSRP (dBm per resource element) at every target cell centre from every interfering satellite if
     its SSB beam were on the cell's broadcast cell (Snapshot.ssb_snr_lin times the noise, spread over
     the W / SCS resource elements; -inf where not visible). [interf, cell]."""
@@ -275,7 +280,7 @@ def rsrp_dbm(snap) -> np.ndarray:
         return 10 * np.log10(snap.ssb_snr_lin.astype(float) * sc.noise_w / n_re) + 30.0
 
 
-def nearest_rows(snap) -> np.ndarray:
+def nearest_rows(snap: Snapshot) -> np.ndarray:
     """Highest-elevation visible satellite row of every service cell (-1: none). [cell]."""
     if snap.sat_interf.size == 0:
         return -np.ones(snap.scene.n_cells, dtype=np.int64)
@@ -285,14 +290,14 @@ def nearest_rows(snap) -> np.ndarray:
     return best
 
 
-def a4_met(target_sinr_lin, cfg) -> np.ndarray:
+def a4_met(target_sinr_lin, cfg: Config) -> np.ndarray:
     """Event A4 entering condition on a (constant-in-snapshot) neighbour SSB-SINR:
     SINR > a4_threshold + hysteresis (TS 38.331 section 5.5.4.5)."""
     m = cfg.mobility
     return np.asarray(target_sinr_lin) > db_to_lin(m.a4_threshold_db + m.a4_hysteresis_db)
 
 
-def cho_execution_s(t_loss_s: float, u01: np.ndarray, cfg) -> np.ndarray:
+def cho_execution_s(t_loss_s: float, u01: np.ndarray, cfg: Config) -> np.ndarray:
     """Execution times of prepared UEs (A4 holds on the target from the start of T1), never after the
     source's loss. ``mobility.t1_start = per_cell``: T1 starts at t_loss - t1_window for every UE of the
     cell; each UE executes after the time-to-trigger at its own SSB measurement occasion,
@@ -331,6 +336,9 @@ def _count(cells: np.ndarray, n: int) -> np.ndarray:
 
 @dataclass
 class CpState:
+    """A control-plane scheme's state from one snapshot to the next: the serving satellite id of every cell, the
+    previous snapshot's SSB plan and sat_interf, and the running sessions (None: not known yet; step draws them)."""
+
     serving_sat: np.ndarray | None = None  # [cell] satellite id serving each cell (-1: none)
     plan_prev: SsbPlan | None = None
     sat_prev: np.ndarray | None = None  # sat_interf of the previous snapshot
@@ -369,7 +377,7 @@ a4_not_met = conditional handover not prepared (A4 never met on the target, no r
 source_lost = the source satellite gone with none to take over (no random access)."""
 
 
-def step(scheme: str, snap, ues, state: CpState, cfg) -> tuple[CpRecord, CpState]:
+def step(scheme: str, snap: Snapshot, ues, state: CpState, cfg: Config) -> tuple[CpRecord, CpState]:
     """Run the control plane of one snapshot for one control-plane scheme."""
     sc = snap.scene
     nc = sc.n_cells

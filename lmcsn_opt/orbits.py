@@ -20,10 +20,14 @@ from __future__ import annotations
 
 import datetime as _dt
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .constants import EARTH_EQUATORIAL_RADIUS_M, EARTH_J2, EARTH_MU_M3_PER_S2
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
 
 PROPAGATORS = ("kepler", "j2", "sgp4")
 
@@ -49,6 +53,7 @@ class Elements:
 
     @property
     def n_sats(self) -> int:
+        """Number of satellites."""
         return int(self.a_m.shape[0])
 
 
@@ -79,7 +84,7 @@ def walker(planes: int, sats_per_plane: int, phasing: int, inclination_deg: floa
     )
 
 
-def walker_from_config(cfg) -> Elements:
+def walker_from_config(cfg: Config) -> Elements:
     """Walker elements of a resolved study Config."""
     c = cfg.constellation
     return walker(c.planes, c.sats_per_plane, c.phasing, c.inclination_deg, c.altitude_km,
@@ -264,7 +269,7 @@ def propagate(el: Elements, epoch: _dt.datetime, times_s, model: str = "j2") -> 
     return Ephemeris(times_s=times_s, r_ecef_m=r_ecef, along_track_ecef=v_dir)
 
 
-def drop_starts(cfg, n: int | None = None) -> np.ndarray:
+def drop_starts(cfg: Config, n: int | None = None) -> np.ndarray:
     """First snapshot of each drop of a study of n snapshots (default time.n_snapshots): time.drops
     consecutive runs of snapshots, as equal as they can be (the first ones one longer). [drop]."""
     n = cfg.time.n_snapshots if n is None else int(n)
@@ -276,7 +281,7 @@ def drop_starts(cfg, n: int | None = None) -> np.ndarray:
     return np.cumsum(size) - size
 
 
-def drop_offset_s(cfg, drop: int) -> float:
+def drop_offset_s(cfg: Config, drop: int) -> float:
     """Where drop ``drop`` starts in the constellation's pattern: drop * pattern_period_s / time.drops after
     time.start_offset_s (one drop: at time.start_offset_s). Phases spread evenly over the period, so a study
     shorter than the period samples all of its geometry (stratified over the phase; docs/MODEL.md,
@@ -284,14 +289,14 @@ def drop_offset_s(cfg, drop: int) -> float:
     return cfg.time.start_offset_s + drop * pattern_period_s(cfg) / cfg.time.drops
 
 
-def drop_of(cfg, n: int, k: int) -> tuple[int, bool]:
+def drop_of(cfg: Config, n: int, k: int) -> tuple[int, bool]:
     """(drop of snapshot k, whether k is its first snapshot) in a study of n snapshots."""
     starts = drop_starts(cfg, n)
     d = int(np.searchsorted(starts, k, side="right")) - 1
     return d, bool(starts[d] == k)
 
 
-def snapshot_times_s(cfg, n: int | None = None) -> np.ndarray:
+def snapshot_times_s(cfg: Config, n: int | None = None) -> np.ndarray:
     """Start times (s after the epoch) of the snapshots of a study of n snapshots (default
     time.n_snapshots): drop d's snapshots follow each other every time.snapshot_s from drop_offset_s(cfg, d).
     One drop (the default): start_offset_s + k snapshot_s. Shape [snapshot]."""
@@ -302,7 +307,7 @@ def snapshot_times_s(cfg, n: int | None = None) -> np.ndarray:
     return offsets[d] + cfg.time.snapshot_s * (np.arange(n) - starts[d])
 
 
-def pattern_period_s(cfg) -> float:
+def pattern_period_s(cfg: Config) -> float:
     """About how long the constellation's pattern over an area takes to repeat: the orbital period of
     its circular orbits over its satellites per plane (the next satellite of each plane takes the place
     of the one before; Earth rotation and J2 drift make the repeat approximate). 190 s for the paper
@@ -311,7 +316,7 @@ def pattern_period_s(cfg) -> float:
     return 2.0 * np.pi * np.sqrt(a**3 / EARTH_MU_M3_PER_S2) / cfg.constellation.sats_per_plane
 
 
-def warmup_ephemeris(cfg, n: int, drop: int = 0) -> Ephemeris:
+def warmup_ephemeris(cfg: Config, n: int, drop: int = 0) -> Ephemeris:
     """The constellation at the times of the n warm-up snapshots of a drop: t0 - n T, ..., t0 - T with
     t0 = drop_offset_s(cfg, drop) (times before the epoch are propagated backwards)."""
     W, T = n, cfg.time.snapshot_s
@@ -319,7 +324,7 @@ def warmup_ephemeris(cfg, n: int, drop: int = 0) -> Ephemeris:
     return propagate(walker_from_config(cfg), cfg.epoch, t, cfg.constellation.propagator)
 
 
-def ephemeris_from_config(cfg, n_snapshots: int | None = None) -> Ephemeris:
+def ephemeris_from_config(cfg: Config, n_snapshots: int | None = None) -> Ephemeris:
     """Propagate the study's constellation to the snapshot times of a study of n_snapshots snapshots
     (default time.n_snapshots)."""
     return propagate(walker_from_config(cfg), cfg.epoch, snapshot_times_s(cfg, n_snapshots),

@@ -30,6 +30,7 @@ import time
 import traceback
 import uuid
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from . import orbits, snapshot
 from .config import load_study
 from .freed_memory import keep_freed_memory
 from .runner import Progress, StoredChain, chain_units, physical_key, run_in_process, schemes_of, step_chains
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .snapshot import Scene, Snapshot
 
 N_SLOTS = 3  # the producer may run two snapshots ahead of the slowest consumer
 EXTRA_PROCS = 2  # chain processes beyond the worker count: they wait for each other and the producer
@@ -51,7 +55,7 @@ STOP = threading.Event()
 class _Pickler(pickle.Pickler):
     """Protocol 5, numpy buffers out of band, the scene by reference (every process has its own)."""
 
-    def __init__(self, f, scene, buffers: list):
+    def __init__(self, f, scene: Scene, buffers: list):
         super().__init__(f, protocol=5, buffer_callback=buffers.append)
         self._scene = scene
 
@@ -60,7 +64,7 @@ class _Pickler(pickle.Pickler):
 
 
 class _Unpickler(pickle.Unpickler):
-    def __init__(self, f, scene, buffers):
+    def __init__(self, f, scene: Scene, buffers):
         super().__init__(f, buffers=buffers)
         self._scene = scene
 
@@ -70,7 +74,7 @@ class _Unpickler(pickle.Unpickler):
         return self._scene
 
 
-def write_slot(snap, scene, shm, name: str | None = None):
+def write_slot(snap: Snapshot, scene: Scene, shm, name: str | None = None):
     """Put a snapshot's arrays into shared memory ``shm`` (a new, larger one, named ``name`` when given, when it
     does not fit: the caller unlinks the old one). Returns (shm, skeleton bytes, [(offset, nbytes)] of the
     buffers)."""
@@ -93,7 +97,7 @@ def write_slot(snap, scene, shm, name: str | None = None):
     return shm, f.getvalue(), spans
 
 
-def read_slot(shm, skeleton: bytes, spans, scene):
+def read_slot(shm, skeleton: bytes, spans, scene: Scene):
     """The snapshot in ``shm``, its arrays read-only views of the shared memory (no copy), with
     ``scene`` as its scene. Returns (snapshot, views); pass the views to release_views when done."""
     ro = shm.buf.toreadonly()

@@ -4,6 +4,7 @@ optional results page (results.py) from the stored records."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,8 +14,11 @@ from .results import wall_note, write_results
 from .store import atomic_write_text
 from .tables import KPI_LABELS, decisions_csv, fmt_value, scenario_blocks, write_tables
 
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Study
 
-def run_info(out: Path, study=None, scenarios=None, schemes=None, n_snapshots=None) -> dict:
+
+def run_info(out: Path, study: Study | None = None, scenarios=None, schemes=None, n_snapshots=None) -> dict:
     """What summary.html's header shows, from the run's manifest.json (cli.cmd_run) and the study."""
     import json
 
@@ -164,7 +168,7 @@ def summary_html(out: Path, rows: list[dict], extras: dict | None, figures: list
     return "\n".join(parts)
 
 
-def regenerate(out: Path, study, scenarios: list, schemes: list, n_snapshots: dict, figures: bool = True,
+def regenerate(out: Path, study: Study, scenarios: list, schemes: list, n_snapshots: dict, figures: bool = True,
                results: Path | None = None, command: str = "") -> list[str]:
     """Every table and figure of a run from its stored records (no simulation): kpis.csv/md/tex,
     kpis_wide.tex, decisions.csv, figures/, summary.html; with ``results``, the results page there

@@ -12,6 +12,7 @@ kpis.csv's ci_low/ci_high).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,6 +20,9 @@ from . import kpi
 from .figures import pyplot, save_figure
 from .store import atomic_write_text
 from .tables import KPI_LABELS, STAT, fmt_value, t_interval
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Study
 
 # (statistic, label) per KPI; any other KPI: its p50
 FIGURE = "atc_vs_p5_user_rate.png"
@@ -88,6 +92,9 @@ def wall_note(manifest: dict) -> str:
 
 def results_markdown(rows: list[dict], solve_rows: list[dict], command: str, figure: str | None,
                      note: str = "") -> str:
+    """The results page: per base scenario every KPI's STAT statistic per scheme (mean over seeds, 95 % interval),
+    the solver table of ``solve_rows``, the trade-off figure at ``figure`` (None: none); ``command`` is named as its
+    generator, ``note`` a line under it."""
     agg = across_seeds(rows)
     bases = list(dict.fromkeys(k[0] for k in agg))
     lines = ["# Results: optimisation against the heuristics", "",
@@ -332,7 +339,7 @@ class RunTables:
     row per scenario, scheme, snapshot and cell / UE with data / procedure). ``scenarios`` and ``schemes``
     are those of the run (or of the selection given to open_run)."""
 
-    def __init__(self, path, manifest: dict, study, scenarios: list, schemes: list):
+    def __init__(self, path, manifest: dict, study: Study, scenarios: list, schemes: list):
         self.path, self.manifest, self.study = Path(path), manifest, study
         self.scenarios, self.schemes = list(scenarios), list(schemes)
         self.n_snapshots = dict(manifest["snapshots_requested"])
@@ -346,6 +353,7 @@ class RunTables:
 
     # -- scenes, UEs and records
     def cfg(self, scenario: str):
+        """The Config of ``scenario``, from the run's study."""
         return self.study.scenario(scenario)
 
     def scene(self, scenario: str):
@@ -371,6 +379,7 @@ class RunTables:
         return [x for x in self.schemes if per is None or x in per]
 
     def control_plane_schemes(self, scenario: str) -> list:
+        """The control-plane schemes of ``scenario`` (its schemes.control_plane)."""
         return list(self.cfg(scenario).schemes.control_plane)
 
     def records(self, scenario: str, scheme: str, cls=None) -> list:

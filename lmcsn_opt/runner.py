@@ -12,15 +12,23 @@ import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import evaluate, kpi, mobility, orbits, scheme, snapshot, traffic
 from .constants import SPEED_OF_LIGHT_MPS
 
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config, Study
+    from .snapshot import Scene, Snapshot
+
 
 @dataclass
 class SchemeRun:
+    """One user-plane scheme of a chain: name, scheme object (None when loaded from the store), its state, traffic
+    state and PF averages [ue] carried across snapshots, its records, solve infos and times (s)."""
+
     name: str
     impl: object
     state: object = None
@@ -40,6 +48,8 @@ class Progress:
         self.done = 0
 
     def step(self, n: int = 1) -> None:
+        """Count ``n`` more snapshots done and, unless quiet, write the progress line to stderr: rewritten in place
+        on a terminal, else one line per tenth of the total and one at the end."""
         self.done += n
         if self.quiet:
             return
@@ -55,7 +65,7 @@ class Progress:
         sys.stderr.flush()
 
 
-def serving_satellite(snap, serve_link: np.ndarray) -> np.ndarray:
+def serving_satellite(snap: Snapshot, serve_link: np.ndarray) -> np.ndarray:
     """[cell] int32 id of the satellite lighting each cell in most slots of the frame (ties: the lowest
     id; -1: never lit). serve_link [slot, cell]: link lighting the cell, -1 unlit."""
     nc = serve_link.shape[1]
@@ -73,7 +83,7 @@ def serving_satellite(snap, serve_link: np.ndarray) -> np.ndarray:
     return out
 
 
-def record_of(snap, res: evaluate.EvalResult, ues=None, tstate=None) -> kpi.SnapshotRecord:
+def record_of(snap: Snapshot, res: evaluate.EvalResult, ues=None, tstate=None) -> kpi.SnapshotRecord:
     """Keep what the KPIs and the run's tables (lmcsn_opt.results) need (target cells and their UEs);
     with the UEs and the traffic state after service, the cells' dropped and queued bits too."""
     nc = snap.scene.n_cells
@@ -108,6 +118,8 @@ def record_of(snap, res: evaluate.EvalResult, ues=None, tstate=None) -> kpi.Snap
 
 @dataclass
 class CpRun:
+    """One control-plane scheme of a chain: name, state (mobility.CpState), records and time spent (s)."""
+
     name: str
     state: object = None
     records: list = field(default_factory=list)
@@ -116,6 +128,9 @@ class CpRun:
 
 @dataclass
 class ScenarioResult:
+    """One scenario run or loaded from the store: its config, scene, UEs (None when loaded), SchemeRuns, timings and
+    CpRuns."""
+
     cfg: object
     scene: object
     ues: object
@@ -126,12 +141,15 @@ class ScenarioResult:
 
 @dataclass
 class StepRecord:
+    """What step_schemes gives for one scheme and snapshot: the run it belongs to, its record, and the decision's
+    SolveInfo as a dict (None for the control plane)."""
+
     owner: object  # the SchemeRun or CpRun it belongs to
     record: object  # SnapshotRecord or CpRecord
     solve: dict | None  # SolveInfo of a user-plane decision, as a dict
 
 
-def advance(k: int, cfg, scene, ues, eph, runs, cps, timings: dict) -> list[StepRecord]:
+def advance(k: int, cfg: Config, scene: Scene, ues, eph, runs, cps, timings: dict) -> list[StepRecord]:
     """One snapshot of a chain: build it once, then step every scheme on it (step_schemes)."""
     t = time.perf_counter()
     snap = snapshot.build_snapshot(scene, eph, k)
@@ -139,7 +157,7 @@ def advance(k: int, cfg, scene, ues, eph, runs, cps, timings: dict) -> list[Step
     return step_schemes(snap, cfg, ues, runs, cps, timings)
 
 
-def step_schemes(snap, cfg, ues, runs, cps, timings: dict) -> list[StepRecord]:
+def step_schemes(snap: Snapshot, cfg: Config, ues, runs, cps, timings: dict) -> list[StepRecord]:
     """Every user-plane scheme (traffic, decide, evaluate; its queue, PF averages and state advance) and
     every control-plane scheme on the snapshot (its index, snap.index, seeds the traffic; negative in the
     warm-up). Each scheme's state is its own, so any split of a scenario's schemes over processes gives
@@ -170,7 +188,7 @@ def step_schemes(snap, cfg, ues, runs, cps, timings: dict) -> list[StepRecord]:
     return out
 
 
-def warm_up(cfg, scene, ues, runs, timings: dict, drop: int = 0) -> None:
+def warm_up(cfg: Config, scene: Scene, ues, runs, timings: dict, drop: int = 0) -> None:
     """Run the user-plane schemes through the time.warmup_snapshots snapshots before a drop's first snapshot
     (traffic.warmup_labels, at t0 - W T .. t0 - T, t0 = orbits.drop_offset_s, with generators of their
     own) and keep only their state: queues, dropped bits, PF averages and scheme state then enter the drop
@@ -187,7 +205,7 @@ def warm_up(cfg, scene, ues, runs, timings: dict, drop: int = 0) -> None:
         step_schemes(snap, cfg, ues, runs, [], timings)
 
 
-def begin_drop(cfg, scene, ues, runs, cps, drop: int, timings: dict) -> None:
+def begin_drop(cfg: Config, scene: Scene, ues, runs, cps, drop: int, timings: dict) -> None:
     """Start drop ``drop`` (time.drops) as an independent run: every user-plane scheme gets the drop's own
     initial sessions, an empty queue, no PF averages and no scheme state (drops after the first: a new scheme
     object too, so no solver warm start crosses drops), then the drop's warm-up; every control-plane scheme
@@ -207,7 +225,7 @@ def begin_drop(cfg, scene, ues, runs, cps, drop: int, timings: dict) -> None:
         cp_association(cfg, scene, ues, cps, drop, timings)
 
 
-def cp_association(cfg, scene, ues, cps, drop: int, timings: dict) -> None:
+def cp_association(cfg: Config, scene: Scene, ues, cps, drop: int, timings: dict) -> None:
     """The control-plane state at the first snapshot of drop ``drop`` > 0: each scheme's serving satellites
     and SSB plan after a control-plane step from nothing on the snapshot before the drop (time t0 - T; the
     label of the drop's last warm-up snapshot, or -drop without warm-up; built here, so the state does not
@@ -228,7 +246,7 @@ def cp_association(cfg, scene, ues, cps, drop: int, timings: dict) -> None:
         c.time_s += time.perf_counter() - t
 
 
-def run_scenario(cfg, scheme_names, n_snapshots: int, quiet: bool = False, cp_names=None) -> ScenarioResult:
+def run_scenario(cfg: Config, scheme_names, n_snapshots: int, quiet: bool = False, cp_names=None) -> ScenarioResult:
     """Simulate one scenario for every user-plane scheme and every control-plane scheme
     (default: the study's schemes.control_plane) over a study of n_snapshots snapshots."""
     t0 = time.perf_counter()
@@ -346,7 +364,7 @@ class StoredChain:
             begin_drop(self.cfg, self.scene, self.ues, self.runs, self.cps, drop, self.timings)
             self._begun = k
 
-    def step(self, k: int, snap) -> None:
+    def step(self, k: int, snap: Snapshot) -> None:
         """Snapshot k (k >= start, in order) through every scheme of the chain; records and checkpoints."""
         from . import store
 
@@ -370,6 +388,8 @@ class StoredChain:
                     old.unlink(missing_ok=True)
 
     def result(self) -> dict:
+        """The chain's summary after its last snapshot: scenario, chain name, the first snapshot computed (start),
+        the records recomputed and the timings (per scheme too); logged to run.log."""
         t = dict(self.timings, total_s=time.perf_counter() - self.t0)
         for r in self.runs:
             t[r.name] = r.timings
@@ -387,7 +407,7 @@ def schemes_of(scheme_names, scenario: str) -> list:
     return list(scheme_names[scenario]) if isinstance(scheme_names, dict) else list(scheme_names)
 
 
-def study_schemes(study, names: list):
+def study_schemes(study: Study, names: list):
     """The user-plane schemes of `lmcsn run` without --schemes (schemes_of): each scenario's schemes.user_plane,
     as one list when they are all the same."""
     per = {name: list(study.scenario(name).schemes.user_plane) for name in names}
@@ -401,7 +421,7 @@ def all_schemes(scheme_names) -> list:
     return list(scheme_names)
 
 
-def chain_units(cfg, scheme_names: list) -> list[tuple[list, list]]:
+def chain_units(cfg: Config, scheme_names: list) -> list[tuple[list, list]]:
     """The finest split of a scenario into chains, as (user-plane schemes, control-plane schemes):
     one chain per user-plane scheme and one for all control-plane schemes."""
     units = [([x], []) for x in scheme_names]
@@ -410,7 +430,7 @@ def chain_units(cfg, scheme_names: list) -> list[tuple[list, list]]:
     return units
 
 
-def step_chains(chains: list, k: int, snap) -> None:
+def step_chains(chains: list, k: int, snap: Snapshot) -> None:
     """Snapshot k (built on chains[0]'s scene) through every chain that has started by k; the others
     get the same snapshot with their own scene (same physical layer, their own config)."""
     for c in chains:
@@ -446,7 +466,7 @@ def run_chain(study_path: str, scenario: str, up: list, cp: list, n_snapshots: i
     return run_in_process([chain], n_snapshots, chain.name, quiet)[0]
 
 
-def dask_jobs(study, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str, resume: bool,
+def dask_jobs(study: Study, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str, resume: bool,
               checkpoint_every: int, quiet: bool, n_workers: int, study_path: str) -> list:
     """run_chain arguments, one task per scenario; split further (chain_units) only when the cluster has
     more workers than there are scenarios, since every task builds its own snapshots."""
@@ -459,7 +479,7 @@ def dask_jobs(study, scenarios: list, scheme_names: list, n_snapshots: dict, out
     return jobs
 
 
-def physical_key(cfg) -> str:
+def physical_key(cfg: Config) -> str:
     """Scenarios with the same key have bit-identical scenes' physical layers and snapshots: the sections
     that build_scene / build_snapshot / the ephemeris read (seed and epoch, constellation, time, radio,
     beams, area, cells, user_plane for the exclusion distance). Traffic, access, schemes, KPI and
@@ -483,7 +503,7 @@ def _load_records(store, out_dir, scenario, scheme_name, cls, n):
     return recs, extras
 
 
-def load_results(out_dir, study, scenarios: list, scheme_names: list, n_snapshots: dict) -> list:
+def load_results(out_dir, study: Study, scenarios: list, scheme_names: list, n_snapshots: dict) -> list:
     """ScenarioResults rebuilt from the run store (records only; the scene is rebuilt from the study).
     Raises FileNotFoundError naming the first missing or corrupt record. The records' fields that only
     the tables of lmcsn_opt.results read (TABLE_FIELDS) are left None."""
@@ -600,8 +620,8 @@ def dask_local_client(workers: int):
     return client()
 
 
-def dask_gather(client, study, study_path: str, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str,
-                resume: bool, checkpoint_every: int, quiet: bool, n_workers: int) -> list:
+def dask_gather(client, study: Study, study_path: str, scenarios: list, scheme_names: list, n_snapshots: dict,
+                out_dir: str, resume: bool, checkpoint_every: int, quiet: bool, n_workers: int) -> list:
     """The chains of dask_jobs as dask_chain tasks on ``client``'s cluster, one result dict per chain.
     Task keys name the chain (lmcsn-chain-SCENARIO/SCHEMES-RUN)."""
     import shutil

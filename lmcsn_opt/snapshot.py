@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -27,6 +28,9 @@ from . import channel, geometry, seeds
 from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines
 from .constants import db_to_lin
 from .options import ConfigError
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
 
 FLOAT = np.float32  # gains, SNRs and angles are stored in float32 (7 significant digits suffice)
 
@@ -67,14 +71,17 @@ class Scene:
 
     @property
     def n_cells(self) -> int:
+        """Number of target service cells."""
         return int(self.cells.shape[0])
 
     @property
     def n_points(self) -> int:
+        """UE sample points per target cell."""
         return int(self.point_pos_m.shape[1])
 
     @property
     def target_area_m2(self) -> float:
+        """Total true area of the target cells, m^2."""
         return float(self.cell_area_m2.sum())
 
 
@@ -84,7 +91,7 @@ def beam_power_w(eirp_density_dbw_per_mhz: float, bandwidth_hz: float, peak_gain
     return float(db_to_lin(eirp_density_dbw_per_mhz + 10 * np.log10(bandwidth_hz / 1e6) - peak_gain_dbi))
 
 
-def target_cells(cfg) -> np.ndarray:
+def target_cells(cfg: Config) -> np.ndarray:
     """The service cells of the target area, checked against the study (ConfigError): at least one cell,
     and no more hotspots than cells. Cheap (H3 tiling only): the CLI checks every scenario with it
     before a run starts any process."""
@@ -100,7 +107,7 @@ def target_cells(cfg) -> np.ndarray:
     return cells
 
 
-def build_scene(cfg) -> Scene:
+def build_scene(cfg: Config) -> Scene:
     """Tile the target area and its margin, place sample points, pick hotspots, set arrays and powers."""
     a = cfg.area
     box = (a.lat_min_deg, a.lat_max_deg, a.lon_min_deg, a.lon_max_deg)
@@ -227,6 +234,7 @@ class Snapshot:
 
     @property
     def n_links(self) -> int:
+        """Number of links: the n_target_links on target cells, then the background links on margin cells."""
         return int(self.link_row.size)
 
     @property
@@ -441,7 +449,7 @@ def _read_only(snap: Snapshot) -> Snapshot:
     return snap
 
 
-def _link_blocks(snap, links: np.ndarray, need_gain: bool = True):
+def _link_blocks(snap: Snapshot, links: np.ndarray, need_gain: bool = True):
     """The gains of ``links`` satellite by satellite: for every run links[i:j] of one satellite s (links
     sorted by satellite give one run per satellite), (i, j, visible cells of s, transmit gain
     [j - i, cells] or None, received SNR [j - i, cells]), float32: the two Dirichlet factors of the array
@@ -468,7 +476,7 @@ def _link_blocks(snap, links: np.ndarray, need_gain: bool = True):
         yield i, j, cols, (g if need_gain else None), rx
 
 
-def _gain_csr(snap):
+def _gain_csr(snap: Snapshot):
     """Transmit gain [link, cell] of every link toward the target cells its satellite sees, and the
     received SNR [link, cell] = P * G * path gain / N: two float32 CSR matrices with one sparsity."""
     nl, nc = snap.n_links, snap.scene.n_cells

@@ -13,6 +13,8 @@ from pathlib import Path
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a temporary file beside it (mode 0666 less the umask), fsync, rename,
+    fsync of the directory; parents created, the temporary file removed on failure."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -37,10 +39,12 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
+    """atomic_write_bytes of ``text`` in UTF-8."""
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def write_manifest(out_dir: str | Path, manifest: dict) -> None:
+    """``manifest`` as out_dir/manifest.json (indented JSON, sorted keys), written atomically."""
     atomic_write_text(Path(out_dir) / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
 
 
@@ -69,6 +73,7 @@ CHECKPOINT_SCHEMA = 2  # 2: the traffic queue with deadlines (traffic.TrafficSta
 
 
 def record_path(out_dir: str | Path, scenario: str, scheme: str, index: int) -> Path:
+    """The record of snapshot ``index`` of one scenario and scheme: out_dir/records/SCENARIO/SCHEME/NNNNN.npz."""
     return Path(out_dir) / "records" / scenario / scheme / f"{index:05d}.npz"
 
 

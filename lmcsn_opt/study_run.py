@@ -16,6 +16,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from .options import ConfigError
 from .runner import all_schemes
 from .scheme import scheme_names
 from .solvers import verbose_solvers
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
 
 __all__ = ["Interrupted", "check_snapshots", "default_snapshots", "note_short_study", "prepare_run_dir",
            "run_study", "user_plane_schemes"]
@@ -42,7 +46,7 @@ class Interrupted(BaseException):
 
 
 
-def note_short_study(study, names, n: dict, quiet: bool) -> None:
+def note_short_study(study: Study, names, n: dict, quiet: bool) -> None:
     """A study shorter than one period of the constellation's pattern over the area samples only part of its
     geometry: geometry-driven KPIs (unmet capacity, service availability) then depend on its length, unless
     time.drops spreads its snapshots over the period. One note on stderr (docs/MODEL.md, "Stationarity")."""
@@ -66,12 +70,12 @@ def note_short_study(study, names, n: dict, quiet: bool) -> None:
 
 
 
-def default_snapshots(cfg, most: int) -> int:
+def default_snapshots(cfg: Config, most: int) -> int:
     """A command's default snapshot count: at most ``most``, at least one per drop (time.drops)."""
     return max(cfg.time.drops, min(most, cfg.time.n_snapshots))
 
 
-def check_snapshots(arg, cfg) -> int:
+def check_snapshots(arg, cfg: Config) -> int:
     """The snapshot count asked for (None: time.n_snapshots), checked: 1 .. time.n_snapshots, >= time.drops."""
     n = cfg.time.n_snapshots if arg is None else arg
     if not 1 <= n <= cfg.time.n_snapshots:

@@ -35,6 +35,8 @@ KPI_LABELS = {
 
 
 def fmt_value(x, digits=4) -> str:
+    """A number as table text: a string as it is, an integer exactly, None or a non-finite value as "nan", any other
+    to ``digits`` significant digits."""
     if isinstance(x, str):
         return x
     if isinstance(x, (int, np.integer)):
@@ -82,6 +84,7 @@ def seed_ci(rows: list[dict], level: float = 0.95) -> list[tuple[float, float]]:
 
 
 def grid_keys(rows: list[dict]) -> list[str]:
+    """The sweep keys of the rows' grids, in order of first appearance (kpis.csv's last columns)."""
     keys: list[str] = []
     for r in rows:
         for k in (r.get("grid") or {}):
@@ -114,6 +117,8 @@ def scenario_blocks(rows):
 
 
 def kpis_markdown(rows: list[dict], extras: dict | None = None) -> str:
+    """kpis.md: one table per (scenario, scheme) of every KPI's unit, p5 / p50 / p95, mean and n, then the rows of
+    ``extras[(scenario, scheme)]`` ({label: summary with its unit})."""
     lines = ["# KPI table", "", "Percentiles over cells (or UEs) and snapshots; see docs/KPIS.md for every definition.",
              ""]
     for (scen, sch), rs in scenario_blocks(rows).items():

@@ -19,11 +19,16 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import cells as cellmod
 from . import seeds
+
+if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
+    from .config import Config
+    from .snapshot import Scene
 
 FULL_BUFFER_BITS = np.inf
 _DROP_CHUNK = 1 << 16  # UEs per chunk of the drop geometry
@@ -46,10 +51,11 @@ class Ues:
 
     @property
     def n(self) -> int:
+        """Number of UEs."""
         return int(self.cell.size)
 
 
-def ue_counts(scene) -> np.ndarray:
+def ue_counts(scene: Scene) -> np.ndarray:
     """UEs per service cell: hotspot density on the hotspots, the other density elsewhere. [cell]."""
     t = scene.cfg.traffic
     n = np.full(scene.n_cells, t.ue_per_cell, dtype=np.int64)
@@ -57,7 +63,7 @@ def ue_counts(scene) -> np.ndarray:
     return n
 
 
-def drop_ues(scene) -> Ues:
+def drop_ues(scene: Scene) -> Ues:
     """Drop UEs uniformly inside each service cell and attach each to its nearest sample point."""
     rng = seeds.rng_for(scene.cfg.study.seed, seeds.SCENE, seeds.UE_DROP)
     counts = ue_counts(scene)
@@ -122,20 +128,20 @@ class TrafficState:
     t_end_s: float = 0.0  # end of the last snapshot given to required_bits
 
 
-def warmup_snapshots(cfg) -> int:
+def warmup_snapshots(cfg: Config) -> int:
     """Warm-up snapshots run before each drop (snapshot 0 with one drop): time.warmup_snapshots, none under full
     buffer (no queue to fill; the PF averages forget their start within user_plane.pf_time_constant_slots)."""
     return 0 if cfg.traffic.model == "full_buffer" else cfg.time.warmup_snapshots
 
 
-def warmup_labels(cfg, drop: int = 0) -> list[int]:
+def warmup_labels(cfg: Config, drop: int = 0) -> list[int]:
     """Indices (labels) of a drop's warm-up snapshots, oldest first; they seed its draws: -W .. -1 for drop 0,
     -(d + 1) W .. -d W - 1 for drop d (W = warmup_snapshots(cfg)), so no two snapshots share generators."""
     W = warmup_snapshots(cfg)
     return [-drop * W - (W - j) for j in range(W)]
 
 
-def start_time_s(cfg, drop: int = 0) -> float:
+def start_time_s(cfg: Config, drop: int = 0) -> float:
     """When a scheme's traffic of a drop starts: its first warm-up snapshot, warmup_snapshots(cfg) before the
     drop's first snapshot (orbits.drop_offset_s; drop 0: time.start_offset_s)."""
     from .orbits import drop_offset_s
@@ -143,7 +149,7 @@ def start_time_s(cfg, drop: int = 0) -> float:
     return drop_offset_s(cfg, drop) - warmup_snapshots(cfg) * cfg.time.snapshot_s
 
 
-def initial_state(ues: Ues, cfg=None, t0_s: float = 0.0, drop: int = 0) -> TrafficState:
+def initial_state(ues: Ues, cfg: Config | None = None, t0_s: float = 0.0, drop: int = 0) -> TrafficState:
     """Traffic at the first snapshot of a drop. With a study config (Poisson sessions), the sessions in
     progress at t0 are drawn from the stationary state of the M/G/infinity session process, so the sessions
     start in steady state instead of empty: per UE N ~ Poisson(lambda E[D]) sessions; each has a
@@ -162,7 +168,7 @@ def initial_state(ues: Ues, cfg=None, t0_s: float = 0.0, drop: int = 0) -> Traff
     return TrafficState(np.zeros(ues.n), ue, t0_s + left, t.packet_size_mbyte * 8e6 / dur)
 
 
-def sessions_at_start(cfg, ues: Ues, drop: int = 0) -> TrafficState:
+def sessions_at_start(cfg: Config, ues: Ues, drop: int = 0) -> TrafficState:
     """The sessions running at a drop's first snapshot as the user plane's warm-up leaves them: those of
     initial_state at start_time_s(cfg, drop) and those arriving in the drop's warm-up snapshots
     (warmup_labels), still running at its start; nothing queued. The control plane starts from them, so
@@ -184,7 +190,7 @@ def sessions_at_start(cfg, ues: Ues, drop: int = 0) -> TrafficState:
     return TrafficState(np.zeros(ues.n), ue[keep], end[keep], rate[keep])
 
 
-def new_sessions(cfg, n_ue: int, index: int, t0_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def new_sessions(cfg: Config, n_ue: int, index: int, t0_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sessions arriving in snapshot ``index`` (starting at t0_s): UE, start time, duration; Poisson
     arrivals per UE of rate 1/session_interarrival_s, durations Exp(session_mean_duration_s); drawn
     from the (seed, snapshot, TRAFFIC) generator, so the user and control planes see the same sessions
@@ -199,7 +205,8 @@ def new_sessions(cfg, n_ue: int, index: int, t0_s: float) -> tuple[np.ndarray, n
     return ue, start, dur
 
 
-def required_bits(cfg, ues: Ues, state: TrafficState, index: int, t0_s: float) -> tuple[np.ndarray, TrafficState]:
+def required_bits(cfg: Config, ues: Ues, state: TrafficState, index: int,
+                  t0_s: float) -> tuple[np.ndarray, TrafficState]:
     """The bits the scheduler may serve to every UE in snapshot ``index`` starting at t0_s: its queue
     plus the bits arriving in the snapshot (inf under full buffer).
 

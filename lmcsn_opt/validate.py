@@ -28,6 +28,9 @@ PAPER = Path(__file__).resolve().parents[1] / "studies" / "paper.toml"  # studie
 
 @dataclass
 class Check:
+    """One line of `lmcsn validate`: what is checked, the published value, ours, the tolerance, the source, the
+    command that reproduces it, and whether it passed (None: reported only)."""
+
     name: str
     published: str
     ours: str
@@ -50,6 +53,8 @@ def _triple(v) -> str:
 
 
 def closed_form_checks() -> list[Check]:
+    """The checks that need no study: TR 38.811 slant range and FSPL, the 20 x 20 array's peak gain and half-power
+    beamwidth, and the random-access collision probability (simulated)."""
     from . import access, channel, geometry
     from .antenna import ElementPattern, PlanarArray, dirichlet_power
 
@@ -177,10 +182,13 @@ def calibration_checks() -> list[Check]:
 
 
 def run_checks(n_snapshots: int = 6, quiet: bool = True) -> list[Check]:
+    """Every check: the closed forms, the TR 38.821 calibration cases and the reference study over ``n_snapshots``
+    snapshots (``quiet``: no progress line)."""
     return closed_form_checks() + calibration_checks() + reference_checks(n_snapshots, quiet=quiet)
 
 
 def markdown(checks: list[Check]) -> str:
+    """The checks as a markdown table, the last column pass, FAIL or reported."""
     lines = ["| check | published | ours | tolerance | source | command | pass |", "|---|---|---|---|---|---|---|"]
     for c in checks:
         mark = "reported" if c.passed is None else ("pass" if c.passed else "FAIL")
@@ -189,4 +197,5 @@ def markdown(checks: list[Check]) -> str:
 
 
 def as_json(checks: list[Check]) -> list[dict]:
+    """The checks as dicts (the "checks" of `lmcsn validate --json`)."""
     return [asdict(c) for c in checks]

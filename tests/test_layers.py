@@ -2,9 +2,11 @@
 level or inside a function, goes to a module of the same or a lower layer; no import circle; no private
 name (``_x``) imported or used across modules; and `ruff check` is clean with the project's configuration.
 
-The graph is read from the source with ast (every ``import`` and ``from ... import``, TYPE_CHECKING blocks
-included). The registry's discovery of scheme modules (importlib, lmcsn_opt.scheme) is dynamic by design
-and not an edge: the schemes sit below everything that runs them.
+The graph is read from the source with ast (every ``import`` and ``from ... import``, at module level or in a
+function; the imports of an ``if TYPE_CHECKING:`` block are annotations only, never run, and are not edges:
+a lower layer may name an upper layer's type, e.g. ``cfg: Config``). The registry's discovery of scheme
+modules (importlib, lmcsn_opt.scheme) is dynamic by design and not an edge: the schemes sit below everything
+that runs them.
 """
 
 from __future__ import annotations
@@ -60,12 +62,22 @@ def _layer(name: str) -> int:
     raise AssertionError(f"module {short} is in no layer of tests/test_layers.py: give it one")
 
 
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
 def _imports(name: str) -> list[tuple[str, str, int]]:
     """(imported module, imported name or "", line) of every project import in module ``name``."""
     path = MODULES[name]
     pkg = name if path.stem == "__init__" else name.rsplit(".", 1)[0]
+    tree = ast.parse(path.read_text())
+    typing_only = {id(n) for block in ast.walk(tree) if isinstance(block, ast.If) and _is_type_checking(block.test)
+                   for stmt in block.body for n in ast.walk(stmt)}
     out = []
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.ImportFrom):
             if node.level:
                 parts = pkg.split(".")
@@ -121,10 +133,12 @@ def test_no_import_circle():
 
 
 def test_the_checks_catch_what_they_look_for(tmp_path):
-    """The graph reader sees function-local and relative imports (else the tests above cannot fail)."""
+    """The graph reader sees function-local and relative imports and skips TYPE_CHECKING blocks (else the
+    tests above could not fail, or would fail on annotations)."""
     edges = {m for m, _, _ in _imports("lmcsn_opt.pipeline")}
     assert "lmcsn_opt.runner" in edges and "lmcsn_opt.snapshot" in edges
     assert "lmcsn_opt.inbeam" in {m for m, _, _ in _imports("lmcsn_opt.evaluate")}
+    assert "lmcsn_opt.snapshot" not in {m for m, _, _ in _imports("lmcsn_opt.scheme")}  # TYPE_CHECKING only
     assert _layer("lmcsn_opt.cli") > _layer("lmcsn_opt.runner") > _layer("lmcsn_opt.formulations.sca")
 
 
@@ -151,6 +165,24 @@ def _private_uses(name: str) -> list[str]:
 def test_no_private_name_across_modules():
     bad = [x for n in MODULES for x in _private_uses(n)]
     assert not bad, "\n".join(bad)
+
+
+def test_every_public_name_has_a_docstring():
+    """docs/EXTENDING.md's promise: every public module, class, function and method says what it is."""
+    missing = []
+    for name, path in MODULES.items():
+        tree = ast.parse(path.read_text())
+        if not ast.get_docstring(tree):
+            missing.append(_short(name))
+        for node in tree.body:
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and not node.name.startswith("_"):
+                if not ast.get_docstring(node):
+                    missing.append(f"{_short(name)}.{node.name}")
+                if isinstance(node, ast.ClassDef):
+                    missing += [f"{_short(name)}.{node.name}.{m.name}" for m in node.body
+                                if isinstance(m, ast.FunctionDef) and not m.name.startswith("_")
+                                and not ast.get_docstring(m)]
+    assert not missing, ", ".join(missing)
 
 
 def test_ruff_is_clean():
