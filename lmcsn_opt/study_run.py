@@ -32,7 +32,7 @@ if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
     from .config import Config
 
 __all__ = ["Interrupted", "check_snapshots", "default_snapshots", "note_short_study", "prepare_run_dir",
-           "run_study", "user_plane_schemes"]
+           "equivalent_command", "run_study", "user_plane_schemes"]
 
 
 class Interrupted(BaseException):
@@ -154,6 +154,18 @@ def user_plane_schemes(study: Study, names: list, schemes) -> list | dict:
     return out
 
 
+def equivalent_command(study_path: Path, scenario, schemes: list | None, snapshots: int | None, out: Path) -> str:
+    """The `lmcsn run` command line of a run_study call, for the results page; a call with several scenarios
+    (which the command cannot name at once) is quoted as the Python call."""
+    if scenario is not None and not isinstance(scenario, str) and len(scenario) != 1:
+        return (f"lmcsn_opt.run_study({str(study_path)!r}, scenario={list(scenario)!r}, schemes={schemes!r},"
+                f" snapshots={snapshots!r}, out={str(out)!r})")
+    one = scenario if isinstance(scenario, str) or scenario is None else scenario[0]
+    return " ".join(["lmcsn", "run", str(study_path)] + (["--scenario", one] if one is not None else [])
+                    + (["--schemes", ",".join(schemes)] if schemes else [])
+                    + (["--snapshots", str(snapshots)] if snapshots is not None else []) + ["--out", str(out)])
+
+
 def run_study(study: Study | str | Path, scenario: str | list | None = None, schemes: list | str | None = None,
               snapshots: int | None = None, out: str | Path | None = None, workers: int | None = 1,
               backend: str = "processes", resume: bool = False, overwrite: bool = False, results: str | None = None,
@@ -192,6 +204,7 @@ def run_study(study: Study | str | Path, scenario: str | list | None = None, sch
     else:
         names = [x for s in scenario for x in study.select(s)]
     first = study.scenario(names[0])
+    asked_schemes = schemes is not None
     schemes = user_plane_schemes(study, names, schemes)
     n = {name: check_snapshots(snapshots if snapshots is not None else default_snapshots(study.scenario(name), 30),
                                study.scenario(name)) for name in names}
@@ -222,8 +235,7 @@ def run_study(study: Study | str | Path, scenario: str | list | None = None, sch
         runner.dask_connect(scheduler, connect_timeout_s).close()
     out = Path(out if out else Path("runs") / first.study.name)
     if command is None:
-        command = " ".join(["lmcsn", "run", str(study_path)] + (["--scenario", ",".join(names)] if scenario else [])
-                           + (["--snapshots", str(snapshots)] if snapshots is not None else []) + ["--out", str(out)])
+        command = equivalent_command(study_path, scenario, schemes if asked_schemes else None, snapshots, out)
     old = prepare_run_dir(out, study, names, schemes, n, resume=resume, overwrite=overwrite)
     out = out.resolve()  # workers (a Dask cluster too) may run elsewhere than the caller's directory
     study_copy = out / "study.toml"

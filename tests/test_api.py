@@ -144,3 +144,13 @@ def test_lmcsn_matrices_writes_what_read_snapshot_returns(small_matrices, tmp_pa
     (other / "notes.txt").write_text("mine")
     r = _cli("matrices", study, "--out", other, "--quiet")
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--out" in r.stderr
+
+
+def test_the_results_page_quotes_the_equivalent_command():
+    from lmcsn_opt.study_run import equivalent_command
+
+    p, out = Path("studies/paper.toml"), Path("runs/x")
+    assert equivalent_command(p, "ue100", ["round_robin", "greedy"], 2, out) == (
+        "lmcsn run studies/paper.toml --scenario ue100 --schemes round_robin,greedy --snapshots 2 --out runs/x")
+    assert equivalent_command(p, None, None, None, out) == "lmcsn run studies/paper.toml --out runs/x"
+    assert equivalent_command(p, ["ue100", "ue300"], None, 3, out).startswith("lmcsn_opt.run_study(")
