@@ -171,16 +171,25 @@ def unregister(name: str) -> None:
 
 
 def _load_builtin() -> None:
-    """Import every module of the built-in scheme packages, then the entry points (once per process)."""
+    """Import every module of the built-in scheme packages, then the entry points (once per process). An entry
+    point that cannot be loaded is a ConfigError naming it (and the next call tries again)."""
     if _LOADED["builtin"]:
         return
-    _LOADED["builtin"] = True
-    for package in ("lmcsn_opt.baselines", "lmcsn_opt.formulations"):
-        pkg = importlib.import_module(package)
-        for mod in sorted(m.name for m in pkgutil.iter_modules(pkg.__path__)):
-            importlib.import_module(f"{package}.{mod}")
-    for ep in sorted(importlib.metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
-        ep.load()
+    _LOADED["builtin"] = True  # set first: a module importing the registry while it loads sees what is there
+    try:
+        for package in ("lmcsn_opt.baselines", "lmcsn_opt.formulations"):
+            pkg = importlib.import_module(package)
+            for mod in sorted(m.name for m in pkgutil.iter_modules(pkg.__path__)):
+                importlib.import_module(f"{package}.{mod}")
+        for ep in sorted(importlib.metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
+            try:
+                ep.load()
+            except Exception as exc:  # noqa: BLE001  (a broken plugin is named, not a traceback)
+                raise ConfigError(f"entry point {ENTRY_POINT_GROUP}", f"{ep.name} = {ep.value}",
+                                  f"an importable module registering schemes ({type(exc).__name__}: {exc})") from None
+    except BaseException:
+        _LOADED["builtin"] = False
+        raise
 
 
 def import_scheme_modules(modules, key: str = "schemes.modules") -> None:

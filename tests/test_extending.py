@@ -111,3 +111,16 @@ def test_entry_point_discovery_in_a_fresh_process(tmp_path):
                        env=dict(os.environ, PYTHONPATH=str(tmp_path)))
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "('toy_entry_point',)"
+
+
+def test_a_broken_entry_point_is_one_line_naming_it(tmp_path):
+    dist = tmp_path / "broken_schemes-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-schemes\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[lmcsn_opt.schemes]\nbroken = no_such_module_here\n")
+    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(STUDY), "--snapshots", "1", "--out",
+                        str(tmp_path / "o"), "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                       env=dict(os.environ, PYTHONPATH=f"{tmp_path}:{EXAMPLE}"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "entry point lmcsn_opt.schemes = 'broken = no_such_module_here'" in r.stderr
+    assert "ModuleNotFoundError" in r.stderr and not (tmp_path / "o").exists()
