@@ -33,8 +33,7 @@ import numpy as np
 
 from .options import ConfigError
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .config import Config
+if TYPE_CHECKING:  # pragma: no cover  (annotations only; config imports this module: no Config here)
     from .snapshot import Snapshot
 
 __all__ = ["Decision", "ENTRY_POINT_GROUP", "Scheme", "SchemeEntry", "SolveInfo", "base_schemes", "fallback_schemes",
@@ -126,7 +125,7 @@ class SchemeEntry:
     base: bool = False
     compare: bool = False
 
-    def memory_terms(self, cfg: Config, options: Any, counts: Any) -> list[tuple[str, float, str]]:
+    def memory_terms(self, cfg, options: Any, counts: Any) -> list[tuple[str, float, str]]:
         """Extra memory of one step of this scheme beyond the common ones (the dense rows of the lit links, the
         PF scheduler, and a cvxpy program per cell when it uses cvxpy): its factory's static
         ``memory_terms(cfg, options, counts)`` if it has one, as (scale, bytes, label) triples, scale one of
@@ -233,7 +232,7 @@ def base_schemes() -> tuple[str, ...]:
     return tuple(n for n, e in registry().items() if e.base)
 
 
-def make(name: str, cfg: Config) -> Scheme:
+def make(name: str, cfg) -> Scheme:
     """Instantiate a registered scheme with the study's options for it (its defaults if the study sets none)."""
     reg = registry()
     if name not in reg:

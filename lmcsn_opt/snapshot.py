@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,9 +27,6 @@ from . import channel, geometry, seeds
 from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines
 from .constants import db_to_lin
 from .options import ConfigError
-
-if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
-    from .config import Config
 
 FLOAT = np.float32  # gains, SNRs and angles are stored in float32 (7 significant digits suffice)
 
@@ -91,7 +87,7 @@ def beam_power_w(eirp_density_dbw_per_mhz: float, bandwidth_hz: float, peak_gain
     return float(db_to_lin(eirp_density_dbw_per_mhz + 10 * np.log10(bandwidth_hz / 1e6) - peak_gain_dbi))
 
 
-def target_cells(cfg: Config) -> np.ndarray:
+def target_cells(cfg) -> np.ndarray:
     """The service cells of the target area, checked against the study (ConfigError): at least one cell,
     and no more hotspots than cells. Cheap (H3 tiling only): the CLI checks every scenario with it
     before a run starts any process."""
@@ -107,7 +103,7 @@ def target_cells(cfg: Config) -> np.ndarray:
     return cells
 
 
-def build_scene(cfg: Config) -> Scene:
+def build_scene(cfg) -> Scene:
     """Tile the target area and its margin, place sample points, pick hotspots, set arrays and powers."""
     a = cfg.area
     box = (a.lat_min_deg, a.lat_max_deg, a.lon_min_deg, a.lon_max_deg)

@@ -67,13 +67,14 @@ def _is_type_checking(test: ast.expr) -> bool:
         isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
 
 
-def _imports(name: str) -> list[tuple[str, str, int]]:
+def _imports(name: str, typing_too: bool = False) -> list[tuple[str, str, int]]:
     """(imported module, imported name or "", line) of every project import in module ``name``."""
     path = MODULES[name]
     pkg = name if path.stem == "__init__" else name.rsplit(".", 1)[0]
     tree = ast.parse(path.read_text())
-    typing_only = {id(n) for block in ast.walk(tree) if isinstance(block, ast.If) and _is_type_checking(block.test)
-                   for stmt in block.body for n in ast.walk(stmt)}
+    typing_only = set() if typing_too else {
+        id(n) for block in ast.walk(tree) if isinstance(block, ast.If) and _is_type_checking(block.test)
+        for stmt in block.body for n in ast.walk(stmt)}
     out = []
     for node in ast.walk(tree):
         if id(node) in typing_only:
@@ -95,7 +96,8 @@ def _imports(name: str) -> list[tuple[str, str, int]]:
 
 
 def _graph() -> dict[str, set[str]]:
-    return {name: {m for m, _, _ in _imports(name)} for name in MODULES}
+    """Every edge, the TYPE_CHECKING imports too: an annotation must not close a circle either."""
+    return {name: {m for m, _, _ in _imports(name, typing_too=True)} for name in MODULES}
 
 
 def test_every_module_has_a_layer():
