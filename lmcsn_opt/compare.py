@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import orbits, snapshot, traffic
+from .options import allowed_values
 from .scheme import SolveInfo, registry
 
 if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
@@ -46,10 +47,7 @@ def suitable_solvers(name: str) -> tuple[str, ...]:
     if fn is not None:
         return tuple(fn(opts))
     field = entry.options.__dataclass_fields__.get("solver")
-    if field is None:
-        return ()
-    choices = field.metadata.get("choices") or ()
-    return tuple(choices() if callable(choices) else choices)
+    return allowed_values(field.metadata.get("choices")) if field is not None else ()
 
 
 def _row(cfg: Config, form, solver, k, info: SolveInfo) -> dict:
