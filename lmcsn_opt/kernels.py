@@ -6,8 +6,10 @@ order, no fast-math (numba does not contract a * b + c into a fused multiply-add
 tests/test_kernels.py holds every kernel against its reference on toys and on a paper snapshot.
 
 Compiled on first use and cached on disk next to this module (``cache=True``), so a fresh install
-compiles once (about 1 s per kernel on the 2-core machine, docs/PERFORMANCE.md) and every later process
-loads the machine code; no build step is asked of the user.
+compiles once (about 1.5 s per kernel on the 2-core machine, docs/PERFORMANCE.md) and every later process
+loads the machine code; no build step is asked of the user. A run's chain processes compile the default
+chain's loops ahead of their first call (warm_up), each starting with another loop, so that on a fresh install
+they compile side by side instead of waiting for one another.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import tempfile
 
 import numpy as np
 from numba import njit
+from numba import types as nb_types
 
 try:
     import fcntl
@@ -27,15 +30,16 @@ except ImportError:  # not POSIX: no lock, each process compiles for itself
 
 
 @contextlib.contextmanager
-def compile_lock():
-    """Held while a process makes its first call of a compiled loop: the first process of a run to need a loop
-    compiles it and writes numba's cache, the next ones wait and load that cache instead of compiling the same
-    machine code side by side (a clean clone's main job: about 8 CPU-s less, docs/PERFORMANCE.md). An flock on
-    a file in the temporary directory, released when the call returns or its process dies."""
+def compile_lock(name: str = "all"):
+    """Held while a process makes its first call of the compiled loop ``name``: the first process of a run to
+    need a loop compiles it and writes numba's cache, the next ones wait and load that cache instead of
+    compiling the same machine code side by side (a clean clone's main job: about 8 CPU-s less,
+    docs/PERFORMANCE.md). One lock per loop, so two processes compile two loops at once (warm_up). An flock
+    on a file in the temporary directory, released when the call returns or its process dies."""
     if fcntl is None:
         yield
         return
-    path = os.path.join(tempfile.gettempdir(), f"lmcsn-numba-compile-{os.getuid()}.lock")
+    path = os.path.join(tempfile.gettempdir(), f"lmcsn-numba-compile-{os.getuid()}-{name}.lock")
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
     except OSError:  # an unusable temporary directory: compile without the lock
@@ -49,15 +53,16 @@ def compile_lock():
 
 
 def compiled_once(dispatcher):
-    """A compiled loop called from Python whose first call in this process runs under compile_lock (later calls
-    go straight to the machine code). Returns a plain function with the loop's name and docstring; the numba
-    dispatcher stays at ``.dispatcher`` (to call from other compiled loops)."""
+    """A compiled loop called from Python whose first call in this process runs under its compile_lock (later
+    calls go straight to the machine code). Returns a plain function with the loop's name and docstring; the
+    numba dispatcher stays at ``.dispatcher`` (to call from other compiled loops)."""
     first = [True]
+    name = dispatcher.py_func.__name__
 
     @functools.wraps(dispatcher.py_func)
     def call(*args):
         if first[0]:
-            with compile_lock():
+            with compile_lock(name):
                 out = dispatcher(*args)
             first[0] = False
             return out
@@ -65,6 +70,36 @@ def compiled_once(dispatcher):
 
     call.dispatcher = dispatcher
     return call
+
+
+def _arrays(text: str) -> tuple:
+    """numba argument types from a compact spec: 'f1 i1 f2 b2 i f b' (C-contiguous writable arrays of
+    float64 / int64 / bool of 1 or 2 dimensions; int64, float64, bool scalars)."""
+    scalar = {"f": nb_types.float64, "i": nb_types.int64, "b": nb_types.boolean}
+    return tuple(scalar[t[0]] if len(t) == 1 else nb_types.Array(scalar[t[0]], int(t[1]), "C") for t in text.split())
+
+
+# The argument types each loop of the default chain (round robin, proportional fair) is called with, to compile
+# them ahead of their first call (warm_up). tests/test_kernels.py checks that a run calls them with exactly these
+# (a call with other types compiles another specialisation on the spot, correct but slower).
+SIGNATURES = {
+    "pf_events": "f2 i1 i1 i1 i1 f1 f1 i f f f f1 f1",
+    "cyclic_slots": "i i i b i1 i1 i2 i1 i1 i1 i1 i1 i1 i1 i2 i1 i1 i1 i1 b2",
+    "balanced_assignment": "i1 i1 f1 i",
+}
+
+
+def warm_up(first: int = 0) -> None:
+    """Compile, or load from numba's cache, every loop of SIGNATURES for its declared argument types, each
+    under its compile_lock, starting with the ``first``-th (modulo their number) and going round: a run's
+    consumer processes start at different loops, so on a clean install they compile different loops at once
+    instead of one compiling while the others wait for it (docs/PERFORMANCE.md)."""
+    names = list(SIGNATURES)
+    k = first % len(names)
+    for name in names[k:] + names[:k]:
+        dispatcher = globals()[name].dispatcher
+        with compile_lock(name):
+            dispatcher.compile(_arrays(SIGNATURES[name]))
 
 
 @compiled_once

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from . import kernels
 from .freed_memory import keep_freed_memory
 from .rundir import RunDir
 from .runner import (
@@ -52,7 +53,11 @@ if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
     from .config import Config, Study
     from .snapshot import Scene, Snapshot
 
-CP_WEIGHT = 0.2  # a control-plane chain's work against one user-plane scheme's (main job: 3.7 against 16 CPU-s)
+# A chain's work, for spreading chains over processes (split_units): per user-plane scheme 1 + UEs / UP_UE_SCALE
+# (most of it, the interference and the frame, does not grow with the UEs), for the control-plane schemes
+# together CP_WEIGHT (1 + UEs / CP_UE_SCALE). Fitted to the main job's chains (round robin 12.7 / 14.0 s at 100 /
+# 300 UEs per cell, the control plane 2.4 / 3.4 s; docs/PERFORMANCE.md); results do not depend on them.
+UP_UE_SCALE, CP_WEIGHT, CP_UE_SCALE = 2000.0, 0.2, 400.0
 N_SLOTS = 3  # the producer may run two snapshots ahead of the slowest consumer
 EXTRA_PROCS = 2  # chain processes beyond the worker count when a group has more user-plane chains than that
 PRIORITY_AFTER, LIGHT_SHARE, LIGHT_NICE = 3, 0.7, 10  # see _lower_light_chains
@@ -250,6 +255,8 @@ def _consumer(cid, units, n, out_dir, resume, checkpoint_every, feed, releases, 
     try:
         keep_freed_memory()
         chains = [StoredChain(cfg, up, cp, n, out_dir, resume, checkpoint_every) for cfg, up, cp in units]
+        if any(c.up for c in chains):  # the default chain's compiled loops, each process from another one
+            kernels.warm_up(first=cid)
         k_first = min(c.start for c in chains)
         chains[0].on_warmup = lambda j, total: status.put(("warmup", cid, (j, total)))  # the parent's line
         status.put(("start", cid, k_first))
@@ -285,16 +292,23 @@ def _consumer(cid, units, n, out_dir, resume, checkpoint_every, feed, releases, 
         _fail(status, cid, exc)
 
 
+def chain_weight(n_user_plane: int, control_plane: bool, ue_per_cell: float) -> float:
+    """The relative work of a chain with n_user_plane user-plane schemes (and the control-plane schemes if
+    control_plane) at ue_per_cell UEs per cell (UP_UE_SCALE, CP_WEIGHT, CP_UE_SCALE)."""
+    return (n_user_plane * (1.0 + ue_per_cell / UP_UE_SCALE)
+            + (CP_WEIGHT * (1.0 + ue_per_cell / CP_UE_SCALE) if control_plane else 0.0))
+
+
 def split_units(study: Study, members: list, scheme_names: list, n_procs: int) -> list[list]:
     """The chains of a group (runner.chain_units of each scenario), as (scenario config, user-plane schemes,
     control-plane schemes), spread over at most ``n_procs`` consumer processes; when there are more chains
-    than processes, largest first (weight: UEs per cell times the chain's user-plane schemes, a control-plane
-    chain counting CP_WEIGHT of one) onto the least loaded process."""
+    than processes, largest first (chain_weight) onto the least loaded process."""
 
     units = []
     for s in members:
         cfg = study.scenario(s)
-        units += [(float(cfg.traffic.ue_per_cell) * (len(up) + CP_WEIGHT * bool(cp)), (cfg, up, cp))
+        ue = float(cfg.traffic.ue_per_cell)
+        units += [(chain_weight(len(up), bool(cp), ue), (cfg, up, cp))
                   for up, cp in chain_units(cfg, schemes_of(scheme_names, s))]
     n_procs = max(1, min(n_procs, len(units)))
     procs: list = [[0.0, []] for _ in range(n_procs)]

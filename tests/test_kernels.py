@@ -291,3 +291,46 @@ def test_balanced_assignment_matches_the_flow_lp(seed, n_cells, n_sats, max_link
     lp = _assignment_cost(_assignment_lp(ptr, sat, cost, n_sats), sat, cost, n_sats)
     assert ours[0] == lp[0]  # the same (integral) load cost
     assert ours[1] <= lp[1] + 1e-9  # and a tie-break at least as good (HiGHS stops within its tolerance)
+
+
+def test_warm_up_compiles_the_loops_a_run_calls():
+    """kernels.warm_up compiles each loop of SIGNATURES for the argument types a run then calls it with: after a
+    round-robin run (fresh process) every one has exactly its declared specialisation (a run calling with other
+    types would add one, compiled on the spot). A loop's lock is its own (two processes compile two at once)."""
+    import subprocess
+    import sys
+
+    code = f"""
+from lmcsn_opt import kernels
+kernels.warm_up(first=1)
+from lmcsn_opt.cli import main
+import tempfile
+with tempfile.TemporaryDirectory() as d:
+    assert main(["run", r"{ROOT / 'tests' / 'small_paper.toml'}", "--scenario", "ue100", "--snapshots", "1",
+                 "--workers", "1", "--out", d + "/r", "--quiet", "--no-figures"]) == 0
+for name in kernels.SIGNATURES:
+    print(name, len(getattr(kernels, name).dispatcher.signatures))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    counts = dict(line.split() for line in out.stdout.splitlines() if line.split()[0] in kernels_names())
+    assert counts == {name: "1" for name in kernels_names()}
+
+
+def kernels_names():
+    from lmcsn_opt import kernels
+
+    return list(kernels.SIGNATURES)
+
+
+def test_compile_locks_are_per_loop(tmp_path, monkeypatch):
+    """Holding one loop's compile lock does not block another's (flock on distinct files)."""
+    import tempfile
+
+    from lmcsn_opt import kernels
+
+    monkeypatch.setattr(tempfile, "gettempdir", lambda: str(tmp_path))
+    with kernels.compile_lock("pf_events"):
+        with kernels.compile_lock("cyclic_slots"):
+            pass
+    assert sorted(p.name.rsplit("-", 1)[1] for p in tmp_path.iterdir()) == ["cyclic_slots.lock", "pf_events.lock"]

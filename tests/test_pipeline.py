@@ -92,10 +92,13 @@ def test_chains_split_over_processes(paper_pair):
                                                         ("ue300", [], ["nearest", "ssb_plan_nearest"])])
     assert all(len(p) == 1 for p in four)
     two = pipeline.split_units(study, ["ue100", "ue300"], ["round_robin"], 2)
-    # the user-plane chains apart (ue300's the heavier), the light control-plane ones beside ue100's
-    assert [[(c.scenario, up) for c, up, _ in p] for p in two] == [[("ue300", ["round_robin"])],
-                                                                 [("ue100", ["round_robin"]), ("ue300", []),
-                                                                  ("ue100", [])]]
+    # the user-plane chains apart (ue300's the heavier), ue300's control plane (the heavier) beside ue100's
+    # round robin and ue100's beside ue300's
+    assert [[(c.scenario, up) for c, up, _ in p] for p in two] == [[("ue300", ["round_robin"]), ("ue100", [])],
+                                                                 [("ue100", ["round_robin"]), ("ue300", [])]]
+    weights = [pipeline.chain_weight(1, False, 300), pipeline.chain_weight(1, False, 100),
+               pipeline.chain_weight(0, True, 300), pipeline.chain_weight(0, True, 100)]
+    assert weights == sorted(weights, reverse=True) and weights[3] < 0.3 * weights[1]
     assert len(pipeline.split_units(study, ["ue100"], ["round_robin"], 8)) == 2  # never more than the chains
 
 
