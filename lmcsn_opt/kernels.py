@@ -1,9 +1,12 @@
-"""Compiled loops (numba): the per-slot scheduler loop of the evaluator.
+"""Compiled loops (numba): the per-slot scheduler loops of the evaluator, the hopping frame's slot loop and
+balanced association, and the steered array gains of a snapshot's beams.
 
-Each kernel does, operation for operation, what the pure-numpy reference next to its caller does
-(inbeam.pf_schedule_reference), so the results are bit-identical: IEEE double arithmetic in the same
-order, no fast-math (numba does not contract a * b + c into a fused multiply-add unless asked to).
-tests/test_kernels.py holds every kernel against its reference on toys and on a paper snapshot.
+Each scheduling and hopping kernel does, operation for operation, what the pure-numpy reference next to its
+caller does (inbeam.pf_schedule_reference), so the results are bit-identical: IEEE double arithmetic in the
+same order, no fast-math (numba does not contract a * b + c into a fused multiply-add unless asked to).
+steered_gains computes the array pattern in double precision and stores float32: its reference is
+antenna.dirichlet_power, within float32 rounding. tests/test_kernels.py holds every kernel against its
+reference on toys and on a paper snapshot.
 
 Compiled on first use and cached on disk next to this module (``cache=True``), so a fresh install
 compiles once (about 1.5 s per kernel on the 2-core machine, docs/PERFORMANCE.md) and every later process
@@ -73,9 +76,9 @@ def compiled_once(dispatcher):
 
 
 def _arrays(text: str) -> tuple:
-    """numba argument types from a compact spec: 'f1 i1 f2 b2 i f b' (C-contiguous writable arrays of
-    float64 / int64 / bool of 1 or 2 dimensions; int64, float64, bool scalars)."""
-    scalar = {"f": nb_types.float64, "i": nb_types.int64, "b": nb_types.boolean}
+    """numba argument types from a compact spec: 'f1 s2 i1 b2 i f b' (C-contiguous writable arrays of
+    float64 / float32 / int64 / bool of 1 or 2 dimensions; int64, float64, bool scalars)."""
+    scalar = {"f": nb_types.float64, "s": nb_types.float32, "i": nb_types.int64, "b": nb_types.boolean}
     return tuple(scalar[t[0]] if len(t) == 1 else nb_types.Array(scalar[t[0]], int(t[1]), "C") for t in text.split())
 
 
@@ -86,6 +89,7 @@ SIGNATURES = {
     "pf_events": "f2 i1 i1 i1 i1 f1 f1 i f f f f1 f1",
     "cyclic_slots": "i i i b i1 i1 i2 i1 i1 i1 i1 i1 i1 i1 i2 i1 i1 i1 i1 b2",
     "balanced_assignment": "i1 i1 f1 i",
+    "steered_gains": "s1 s1 s1 s1 f i i s1 s1 f1 s2 s2",
 }
 
 
@@ -477,3 +481,44 @@ def balanced_assignment(ptr, sat, cost, n_sats):
         done[n_done] = c
         n_done += 1
     return assign
+
+
+@compiled_once
+@njit(cache=True, nogil=True)
+def steered_gains(du, dv, u0, v0, half_k, nx, ny, elem, rx_scale, power, gain, rx):
+    """Transmit gain and received power over noise of the beams of one planar array steered to (u0[i], v0[i])
+    toward the directions (du[j], dv[j]):
+        gain[i, j] = elem[j] D_nx(half_k (du[j] - u0[i])) D_ny(half_k (dv[j] - v0[i])),
+        rx[i, j] = gain[i, j] rx_scale[j] power[i],
+    with D_n(a) = [sin(n a) / (n sin a)]^2, 1 where |sin a| < 1e-6 (antenna.dirichlet_power). In double
+    precision by the angle-difference identity sin(x - y) = sin x cos y - cos x sin y, the sines and cosines of
+    each row and each column taken once and a few products per entry (no sine per entry), then stored as float32
+    (gain, rx [rows, columns]; a gain of shape (0, 0) is not filled). tests/test_kernels.py holds it against
+    antenna.dirichlet_power in double precision."""
+    m, n = u0.size, du.size
+    sx, cx, snx, cnx = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    sy, cy, sny, cny = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for j in range(n):
+        a = half_k * np.float64(du[j])
+        b = half_k * np.float64(dv[j])
+        sx[j], cx[j], snx[j], cnx[j] = np.sin(a), np.cos(a), np.sin(nx * a), np.cos(nx * a)
+        sy[j], cy[j], sny[j], cny[j] = np.sin(b), np.cos(b), np.sin(ny * b), np.cos(ny * b)
+    with_gain = gain.shape[0] > 0
+    for i in range(m):
+        a0 = half_k * np.float64(u0[i])
+        b0 = half_k * np.float64(v0[i])
+        s0, c0, sn0, cn0 = np.sin(a0), np.cos(a0), np.sin(nx * a0), np.cos(nx * a0)
+        t0, d0, tn0, dn0 = np.sin(b0), np.cos(b0), np.sin(ny * b0), np.cos(ny * b0)
+        p = np.float64(power[i])
+        for j in range(n):  # branch-free (selects), one division: the loop vectorises
+            s = sx[j] * c0 - cx[j] * s0  # sin(a - a0)
+            t = sy[j] * d0 - cy[j] * t0  # sin(b - b0)
+            small_s = abs(s) < 1e-6
+            small_t = abs(t) < 1e-6
+            num = (1.0 if small_s else snx[j] * cn0 - cnx[j] * sn0) * (1.0 if small_t else sny[j] * dn0 - cny[j] * tn0)
+            den = (1.0 if small_s else nx * s) * (1.0 if small_t else ny * t)
+            r = num / den
+            g = r * r * np.float64(elem[j])
+            if with_gain:
+                gain[i, j] = g
+            rx[i, j] = g * np.float64(rx_scale[j]) * p

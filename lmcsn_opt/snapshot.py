@@ -26,6 +26,7 @@ from . import cells as cellmod
 from . import channel, geometry, seeds
 from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines
 from .constants import db_to_lin
+from .kernels import steered_gains
 from .options import ConfigError
 
 FLOAT = np.float32  # gains, SNRs and angles are stored in float32 (7 significant digits suffice)
@@ -555,13 +556,14 @@ def _link_blocks(snap: Snapshot, links: np.ndarray, need_gain: bool = True):
     sorted by satellite give one run per satellite), (i, j, visible cells of s, transmit gain
     [j - i, cells] or None, received SNR [j - i, cells]), float32: the two Dirichlet factors of the array
     (the element's pattern and the number of elements in elem_peak_lin), times path gain / noise and
-    the beam's power. Every entry is computed by the same float32 operations whichever links are asked
-    for, so rows do not depend on the set they are computed with."""
+    the beam's power, in double precision (kernels.steered_gains). Every entry is computed by the same
+    operations whichever links are asked for, so rows do not depend on the set they are computed with."""
     arr = snap.scene.service_array
-    half_k = np.float32(np.pi * arr.spacing_wl)
+    half_k = float(np.pi * arr.spacing_wl)
     rows = snap.link_row[links]
     if links.size == 0:
         return
+    no_gain = np.empty((0, 0), dtype=FLOAT)
     cut = np.flatnonzero(rows[1:] != rows[:-1]) + 1
     starts = np.r_[0, cut]
     ends = np.r_[cut, links.size]
@@ -569,11 +571,11 @@ def _link_blocks(snap: Snapshot, links: np.ndarray, need_gain: bool = True):
         s = int(rows[i])
         sl = links[i:j]
         cols = np.flatnonzero(snap.visible[s])
-        g = _dirichlet_power_f32(snap.dir_u[s, cols], snap.link_u0[sl], half_k, arr.nx)
-        g *= _dirichlet_power_f32(snap.dir_v[s, cols], snap.link_v0[sl], half_k, arr.ny)
-        g *= snap.elem_peak_lin[s, cols][None, :]
-        rx = g * snap.rx_scale[s, cols][None, :]
-        rx *= snap.link_power_w[sl].astype(FLOAT)[:, None]
+        rx = np.empty((j - i, cols.size), dtype=FLOAT)
+        g = np.empty_like(rx) if need_gain else no_gain
+        steered_gains(snap.dir_u[s, cols], snap.dir_v[s, cols], snap.link_u0[sl], snap.link_v0[sl], half_k,
+                      arr.nx, arr.ny, snap.elem_peak_lin[s, cols], snap.rx_scale[s, cols], snap.link_power_w[sl],
+                      g, rx)
         yield i, j, cols, (g if need_gain else None), rx
 
 
@@ -597,12 +599,6 @@ def _gain_csr(snap: Snapshot):
     rx = sp.csr_matrix((np.concatenate(rx_parts), indices, indptr), shape=(nl, nc))
     rx.indices, rx.indptr = gain.indices, gain.indptr  # one copy of the common structure
     return gain, rx
-
-
-def _dirichlet_power_f32(x: np.ndarray, x0: np.ndarray, half_k: np.float32, n: int) -> np.ndarray:
-    """[len(x0), len(x)] float32 Dirichlet power [sin(n a) / (n sin a)]^2 with a = half_k (x - x0),
-    computed in place (same values as antenna.dirichlet_power, fewer temporaries)."""
-    return _dirichlet_inplace(np.subtract(x[None, :], x0[:, None], dtype=FLOAT), half_k, n)
 
 
 def _dirichlet_inplace(a: np.ndarray, half_k: np.float32, n: int) -> np.ndarray:

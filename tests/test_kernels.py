@@ -334,3 +334,42 @@ def test_compile_locks_are_per_loop(tmp_path, monkeypatch):
         with kernels.compile_lock("cyclic_slots"):
             pass
     assert sorted(p.name.rsplit("-", 1)[1] for p in tmp_path.iterdir()) == ["cyclic_slots.lock", "pf_events.lock"]
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), m=st.integers(1, 8), n=st.integers(1, 40), nx=st.integers(1, 24),
+       ny=st.integers(1, 24), spacing_wl=st.sampled_from([0.5, 0.6, 1.0]))
+def test_steered_gains_are_the_double_precision_array_pattern(seed, m, n, nx, ny, spacing_wl):
+    """kernels.steered_gains (angle-difference identity) against antenna.dirichlet_power in double precision on
+    the same float32 inputs: within float32 rounding (a few parts in 1e8 of the peak, and of each entry above
+    -30 dB), including directions on a beam's axis (|sin a| < 1e-6: factor 1) and grating lobes."""
+    from lmcsn_opt.antenna import dirichlet_power
+    from lmcsn_opt.kernels import steered_gains
+
+    rng = np.random.default_rng(seed)
+    u0 = rng.uniform(-0.8, 0.8, m).astype(np.float32)
+    v0 = rng.uniform(-0.8, 0.8, m).astype(np.float32)
+    du = rng.uniform(-0.9, 0.9, n).astype(np.float32)
+    dv = rng.uniform(-0.9, 0.9, n).astype(np.float32)
+    du[: min(n, m)] = u0[: min(n, m)]  # on the axes of the first beams
+    dv[: min(n, m) // 2] = v0[: min(n, m) // 2]
+    if spacing_wl == 1.0 and n > m:
+        du[m] = np.float32(u0[0] + 1.0) if u0[0] < 0 else np.float32(u0[0] - 1.0)  # a grating lobe of beam 0
+    elem = rng.uniform(0.5, 400.0, n).astype(np.float32)
+    scale = rng.uniform(1e-3, 1e3, n).astype(np.float32)
+    power = rng.uniform(1.0, 50.0, m)
+    gain = np.empty((m, n), np.float32)
+    rx = np.empty((m, n), np.float32)
+    steered_gains(du, dv, u0, v0, float(np.pi * spacing_wl), nx, ny, elem, scale, power, gain, rx)
+    k = 2 * np.pi * spacing_wl
+    ref = (dirichlet_power(k * (du.astype(float)[None] - u0.astype(float)[:, None]), nx)
+           * dirichlet_power(k * (dv.astype(float)[None] - v0.astype(float)[:, None]), ny) * elem.astype(float))
+    ref_rx = ref * scale.astype(float) * power[:, None]
+    assert np.all(np.abs(gain - ref) <= 1e-7 * elem.max())
+    big = ref > 1e-3 * elem.max()
+    assert np.all(np.abs(gain - ref)[big] <= 1e-6 * ref[big])
+    assert np.all(np.abs(rx - ref_rx)[big] <= 1e-6 * ref_rx[big])
+    rx_only = np.empty((m, n), np.float32)
+    steered_gains(du, dv, u0, v0, float(np.pi * spacing_wl), nx, ny, elem, scale, power,
+                  np.empty((0, 0), np.float32), rx_only)
+    assert np.array_equal(rx_only, rx)
