@@ -33,24 +33,29 @@ except ImportError:  # not POSIX: no lock, each process compiles for itself
 
 
 @contextlib.contextmanager
-def compile_lock(name: str = "all"):
+def compile_lock(name: str = "all", wait: bool = True):
     """Held while a process makes its first call of the compiled loop ``name``: the first process of a run to
     need a loop compiles it and writes numba's cache, the next ones wait and load that cache instead of
     compiling the same machine code side by side (a clean clone's main job: about 8 CPU-s less,
     docs/PERFORMANCE.md). One lock per loop, so two processes compile two loops at once (warm_up). An flock
-    on a file in the temporary directory, released when the call returns or its process dies."""
+    on a file in the temporary directory, released when the call returns or its process dies. Yields whether
+    it holds the lock: with ``wait`` False it does not wait for a lock another process holds (yields False)."""
     if fcntl is None:
-        yield
+        yield True
         return
     path = os.path.join(tempfile.gettempdir(), f"lmcsn-numba-compile-{os.getuid()}-{name}.lock")
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
     except OSError:  # an unusable temporary directory: compile without the lock
-        yield
+        yield True
         return
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        yield True
     finally:
         os.close(fd)
 
@@ -95,15 +100,22 @@ SIGNATURES = {
 
 def warm_up(first: int = 0) -> None:
     """Compile, or load from numba's cache, every loop of SIGNATURES for its declared argument types, each
-    under its compile_lock, starting with the ``first``-th (modulo their number) and going round: a run's
-    consumer processes start at different loops, so on a clean install they compile different loops at once
-    instead of one compiling while the others wait for it (docs/PERFORMANCE.md)."""
+    under its compile_lock: first, going round from the ``first``-th (modulo their number), every loop whose
+    lock is free; then the others, waiting for the process that compiles them and loading its cache. A run's
+    chain processes warm up at once, so on a clean install each compiles its share of the loops instead of one
+    compiling while the others wait (docs/PERFORMANCE.md)."""
     names = list(SIGNATURES)
     k = first % len(names)
+    later = []
     for name in names[k:] + names[:k]:
-        dispatcher = globals()[name].dispatcher
+        with compile_lock(name, wait=False) as held:
+            if held:
+                globals()[name].dispatcher.compile(_arrays(SIGNATURES[name]))
+            else:
+                later.append(name)
+    for name in later:
         with compile_lock(name):
-            dispatcher.compile(_arrays(SIGNATURES[name]))
+            globals()[name].dispatcher.compile(_arrays(SIGNATURES[name]))
 
 
 @compiled_once

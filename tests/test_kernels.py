@@ -330,9 +330,14 @@ def test_compile_locks_are_per_loop(tmp_path, monkeypatch):
     from lmcsn_opt import kernels
 
     monkeypatch.setattr(tempfile, "gettempdir", lambda: str(tmp_path))
-    with kernels.compile_lock("pf_events"):
-        with kernels.compile_lock("cyclic_slots"):
-            pass
+    with kernels.compile_lock("pf_events") as held:
+        assert held
+        with kernels.compile_lock("cyclic_slots", wait=False) as other:
+            assert other  # another loop's lock is free
+        with kernels.compile_lock("pf_events", wait=False) as again:
+            assert not again  # held (by another open file: as by another process): not waited for
+    with kernels.compile_lock("pf_events", wait=False) as after:
+        assert after
     assert sorted(p.name.rsplit("-", 1)[1] for p in tmp_path.iterdir()) == ["cyclic_slots.lock", "pf_events.lock"]
 
 
