@@ -94,7 +94,7 @@ SIGNATURES = {
     "pf_events": "f2 i1 i1 i1 i1 f1 f1 i f f f f1 f1",
     "cyclic_slots": "i i i b i1 i1 i2 i1 i1 i1 i1 i1 i1 i1 i2 i1 i1 i1 i1 b2",
     "balanced_assignment": "i1 i1 f1 i",
-    "steered_gains": "s1 s1 s1 s1 f i i s1 s1 f1 s2 s2",
+    "steered_gains": "s1 s1 s1 s1 f i i s1 s1 f1 i1 s2 s2",
 }
 
 
@@ -496,12 +496,12 @@ def balanced_assignment(ptr, sat, cost, n_sats):
 
 
 @compiled_once
-@njit(cache=True, nogil=True)
-def steered_gains(du, dv, u0, v0, half_k, nx, ny, elem, rx_scale, power, gain, rx):
+@njit(cache=True, nogil=True, error_model="numpy")  # no zero-division check (none can occur): the loop vectorises
+def steered_gains(du, dv, u0, v0, half_k, nx, ny, elem, rx_scale, power, cols, gain, rx):
     """Transmit gain and received power over noise of the beams of one planar array steered to (u0[i], v0[i])
-    toward the directions (du[j], dv[j]):
-        gain[i, j] = elem[j] D_nx(half_k (du[j] - u0[i])) D_ny(half_k (dv[j] - v0[i])),
-        rx[i, j] = gain[i, j] rx_scale[j] power[i],
+    toward the directions (du[j], dv[j]), stored in column cols[j]:
+        gain[i, cols[j]] = elem[j] D_nx(half_k (du[j] - u0[i])) D_ny(half_k (dv[j] - v0[i])),
+        rx[i, cols[j]] = gain[i, cols[j]] rx_scale[j] power[i],
     with D_n(a) = [sin(n a) / (n sin a)]^2, 1 where |sin a| < 1e-6 (antenna.dirichlet_power). In double
     precision by the angle-difference identity sin(x - y) = sin x cos y - cos x sin y, the sines and cosines of
     each row and each column taken once and a few products per entry (no sine per entry), then stored as float32
@@ -516,13 +516,14 @@ def steered_gains(du, dv, u0, v0, half_k, nx, ny, elem, rx_scale, power, gain, r
         sx[j], cx[j], snx[j], cnx[j] = np.sin(a), np.cos(a), np.sin(nx * a), np.cos(nx * a)
         sy[j], cy[j], sny[j], cny[j] = np.sin(b), np.cos(b), np.sin(ny * b), np.cos(ny * b)
     with_gain = gain.shape[0] > 0
+    row = np.empty(n)
     for i in range(m):
         a0 = half_k * np.float64(u0[i])
         b0 = half_k * np.float64(v0[i])
         s0, c0, sn0, cn0 = np.sin(a0), np.cos(a0), np.sin(nx * a0), np.cos(nx * a0)
         t0, d0, tn0, dn0 = np.sin(b0), np.cos(b0), np.sin(ny * b0), np.cos(ny * b0)
         p = np.float64(power[i])
-        for j in range(n):  # branch-free (selects), one division: the loop vectorises
+        for j in range(n):  # selects and one division, no branch: the loop vectorises
             s = sx[j] * c0 - cx[j] * s0  # sin(a - a0)
             t = sy[j] * d0 - cy[j] * t0  # sin(b - b0)
             small_s = abs(s) < 1e-6
@@ -530,7 +531,9 @@ def steered_gains(du, dv, u0, v0, half_k, nx, ny, elem, rx_scale, power, gain, r
             num = (1.0 if small_s else snx[j] * cn0 - cnx[j] * sn0) * (1.0 if small_t else sny[j] * dn0 - cny[j] * tn0)
             den = (1.0 if small_s else nx * s) * (1.0 if small_t else ny * t)
             r = num / den
-            g = r * r * np.float64(elem[j])
-            if with_gain:
-                gain[i, j] = g
-            rx[i, j] = g * np.float64(rx_scale[j]) * p
+            row[j] = r * r * np.float64(elem[j])
+        if with_gain:
+            for j in range(n):
+                gain[i, cols[j]] = row[j]
+        for j in range(n):
+            rx[i, cols[j]] = row[j] * np.float64(rx_scale[j]) * p

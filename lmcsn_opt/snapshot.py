@@ -249,8 +249,8 @@ class Snapshot:
         each of ``links`` when lit (0 where its satellite does not see the cell). Computed for these links
         only, with the same operations as the full matrices (rx_snr), so the values are identical."""
         out = np.zeros((np.size(links), self.scene.n_cells), dtype=FLOAT)
-        for i, j, cols, _, rx in _link_blocks(self, np.asarray(links, dtype=np.int64), need_gain=False):
-            out[i:j, cols] = rx
+        for _ in _link_blocks(self, np.asarray(links, dtype=np.int64), need_gain=False, out=out):
+            pass
         return out
 
     @functools.cached_property
@@ -551,13 +551,15 @@ def _read_only(snap: Snapshot) -> Snapshot:
     return snap
 
 
-def _link_blocks(snap: Snapshot, links: np.ndarray, need_gain: bool = True):
+def _link_blocks(snap: Snapshot, links: np.ndarray, need_gain: bool = True, out: np.ndarray | None = None):
     """The gains of ``links`` satellite by satellite: for every run links[i:j] of one satellite s (links
     sorted by satellite give one run per satellite), (i, j, visible cells of s, transmit gain
     [j - i, cells] or None, received SNR [j - i, cells]), float32: the two Dirichlet factors of the array
     (the element's pattern and the number of elements in elem_peak_lin), times path gain / noise and
-    the beam's power, in double precision (kernels.steered_gains). Every entry is computed by the same
-    operations whichever links are asked for, so rows do not depend on the set they are computed with."""
+    the beam's power, in double precision (kernels.steered_gains). With ``out`` (float32 [links, cell]) the
+    received SNRs go into its rows i:j at the visible cells' columns instead (and the block yielded is that
+    view). Every entry is computed by the same operations whichever links are asked for, so rows do not
+    depend on the set they are computed with."""
     arr = snap.scene.service_array
     half_k = float(np.pi * arr.spacing_wl)
     rows = snap.link_row[links]
@@ -571,11 +573,14 @@ def _link_blocks(snap: Snapshot, links: np.ndarray, need_gain: bool = True):
         s = int(rows[i])
         sl = links[i:j]
         cols = np.flatnonzero(snap.visible[s])
-        rx = np.empty((j - i, cols.size), dtype=FLOAT)
-        g = np.empty_like(rx) if need_gain else no_gain
+        if out is None:
+            rx, dest = np.empty((j - i, cols.size), dtype=FLOAT), np.arange(cols.size)
+        else:
+            rx, dest = out[i:j], cols
+        g = np.empty((j - i, cols.size), dtype=FLOAT) if need_gain else no_gain
         steered_gains(snap.dir_u[s, cols], snap.dir_v[s, cols], snap.link_u0[sl], snap.link_v0[sl], half_k,
                       arr.nx, arr.ny, snap.elem_peak_lin[s, cols], snap.rx_scale[s, cols], snap.link_power_w[sl],
-                      g, rx)
+                      dest, g, rx)
         yield i, j, cols, (g if need_gain else None), rx
 
 

@@ -365,7 +365,7 @@ def test_steered_gains_are_the_double_precision_array_pattern(seed, m, n, nx, ny
     power = rng.uniform(1.0, 50.0, m)
     gain = np.empty((m, n), np.float32)
     rx = np.empty((m, n), np.float32)
-    steered_gains(du, dv, u0, v0, float(np.pi * spacing_wl), nx, ny, elem, scale, power, gain, rx)
+    steered_gains(du, dv, u0, v0, float(np.pi * spacing_wl), nx, ny, elem, scale, power, np.arange(n), gain, rx)
     k = 2 * np.pi * spacing_wl
     ref = (dirichlet_power(k * (du.astype(float)[None] - u0.astype(float)[:, None]), nx)
            * dirichlet_power(k * (dv.astype(float)[None] - v0.astype(float)[:, None]), ny) * elem.astype(float))
@@ -374,7 +374,7 @@ def test_steered_gains_are_the_double_precision_array_pattern(seed, m, n, nx, ny
     big = ref > 1e-3 * elem.max()
     assert np.all(np.abs(gain - ref)[big] <= 1e-6 * ref[big])
     assert np.all(np.abs(rx - ref_rx)[big] <= 1e-6 * ref_rx[big])
-    rx_only = np.empty((m, n), np.float32)
-    steered_gains(du, dv, u0, v0, float(np.pi * spacing_wl), nx, ny, elem, scale, power,
+    rx_only = np.zeros((m, n + 3), np.float32)  # into columns 3, 4, ...: the others untouched
+    steered_gains(du, dv, u0, v0, float(np.pi * spacing_wl), nx, ny, elem, scale, power, np.arange(n) + 3,
                   np.empty((0, 0), np.float32), rx_only)
-    assert np.array_equal(rx_only, rx)
+    assert np.array_equal(rx_only[:, 3:], rx) and not rx_only[:, :3].any()
