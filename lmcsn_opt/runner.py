@@ -685,10 +685,15 @@ def dask_local_client(workers: int):
 def dask_setup(worker=None) -> None:
     """Dask's preload hook, run in each local worker process as it starts (dask_local_client): the worker leaves
     SIGINT (a terminal's Ctrl-C, sent to the whole process group) to the run's process, which closes the
-    cluster, as the process pipeline's children do (pipeline.child_signals): no traceback from the workers."""
+    cluster, as the process pipeline's children do (pipeline.child_signals): no traceback from the workers.
+    A heartbeat that finds the scheduler gone (the run's process closed the cluster: a stop) is not logged
+    either (a lost scheduler ends the run's own gather, which reports it)."""
+    import logging
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    logging.getLogger("distributed.worker").addFilter(
+        lambda record: not record.getMessage().startswith("Failed to communicate with scheduler during heartbeat"))
 
 
 def dask_gather(client, study: Study, scenarios: list, scheme_names: list, n_snapshots: dict, out_dir: str,
