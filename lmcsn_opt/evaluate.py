@@ -27,6 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .inbeam import PF_AVG_FLOOR_BPS, pf_schedule, pf_shares, share_schedule
+from .kernels import weighted_rows
 from .linkrate import lit_point_pairs, lit_rx_rows, near_pairs, spectral_efficiency
 
 if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
@@ -99,10 +100,10 @@ def _interference_at_centres(snap: Snapshot, alpha, power_share, bf, best, bc) -
     ever = np.flatnonzero(alpha.any(axis=0))
     if ever.size:
         rows = lit_rx_rows(snap, ever)
-        w_all = alpha[:, ever].astype(FLOAT)
+        w_all = np.ascontiguousarray(alpha[:, ever], dtype=FLOAT)
         if power_share is not None:
             w_all *= power_share[:, ever].astype(FLOAT)
-        interf[:] = w_all @ rows
+        weighted_rows(w_all, rows, interf)
         if best.size:
             own = rows[np.searchsorted(ever, best), bc]
             ws = 1.0 if power_share is None else power_share[bf, best]
@@ -124,10 +125,12 @@ def _interference_at_points(snap: Snapshot, alpha, power_share, bf, best, bc) ->
     if ever.size == 0:
         return interf
     rows = lit_rx_rows(snap, ever)
-    w_all = alpha[:, ever].astype(FLOAT)
+    w_all = np.ascontiguousarray(alpha[:, ever], dtype=FLOAT)
     if power_share is not None:
         w_all *= power_share[:, ever].astype(FLOAT)
-    interf[:] = (w_all @ rows)[:, :, None]  # every lit beam at the centre, the serving one included
+    centre = np.empty((F, nc), dtype=FLOAT)
+    weighted_rows(w_all, rows, centre)
+    interf[:] = centre[:, :, None]  # every lit beam at the centre, the serving one included
     k, ci = near_pairs(snap, ever, snap.scene.cfg.radio.point_interference_sidelobes)
     if k.size:  # the near beams moved from the centre to the points
         delta = lit_point_pairs(snap, ever[k], ci) - rows[k, ci][:, None]  # [pair, point]

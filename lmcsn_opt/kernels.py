@@ -94,7 +94,8 @@ SIGNATURES = {
     "pf_events": "f2 i1 i1 i1 i1 f1 f1 i f f f f1 f1",
     "cyclic_slots": "i i i b i1 i1 i2 i1 i1 i1 i1 i1 i1 i1 i2 i1 i1 i1 i1 b2",
     "balanced_assignment": "i1 i1 f1 i",
-    "steered_gains": "s1 s1 s1 s1 f i i s1 s1 f1 i1 s2 s2",
+    "steered_gains": "f2 f2 i i s1 s1 f1 i1 s2 s2",
+    "weighted_rows": "s2 s2 s2",
 }
 
 
@@ -495,33 +496,38 @@ def balanced_assignment(ptr, sat, cost, n_sats):
     return assign
 
 
+def angle_tables(x: np.ndarray, y: np.ndarray, half_k: float, nx: int, ny: int) -> np.ndarray:
+    """float64 [8, len(x)] sin a, cos a, sin nx a, cos nx a, sin b, cos b, sin ny b, cos ny b of a = half_k x,
+    b = half_k y: the sines and cosines steered_gains combines. Computed by numpy (not in the compiled loop,
+    whose sine would be the process's libm symbol, which can differ with the libraries loaded: a run in
+    another process must give the same bits)."""
+    a = half_k * np.asarray(x, dtype=np.float64)
+    b = half_k * np.asarray(y, dtype=np.float64)
+    return np.stack([np.sin(a), np.cos(a), np.sin(nx * a), np.cos(nx * a),
+                     np.sin(b), np.cos(b), np.sin(ny * b), np.cos(ny * b)])
+
+
 @compiled_once
 @njit(cache=True, nogil=True, error_model="numpy")  # no zero-division check (none can occur): the loop vectorises
-def steered_gains(du, dv, u0, v0, half_k, nx, ny, elem, rx_scale, power, cols, gain, rx):
+def steered_gains(beam, direction, nx, ny, elem, rx_scale, power, cols, gain, rx):
     """Transmit gain and received power over noise of the beams of one planar array steered to (u0[i], v0[i])
     toward the directions (du[j], dv[j]), stored in column cols[j]:
-        gain[i, cols[j]] = elem[j] D_nx(half_k (du[j] - u0[i])) D_ny(half_k (dv[j] - v0[i])),
+        gain[i, cols[j]] = elem[j] D_nx(a_j - a0_i) D_ny(b_j - b0_i),
         rx[i, cols[j]] = gain[i, cols[j]] rx_scale[j] power[i],
-    with D_n(a) = [sin(n a) / (n sin a)]^2, 1 where |sin a| < 1e-6 (antenna.dirichlet_power). In double
-    precision by the angle-difference identity sin(x - y) = sin x cos y - cos x sin y, the sines and cosines of
-    each row and each column taken once and a few products per entry (no sine per entry), then stored as float32
-    (gain, rx [rows, columns]; a gain of shape (0, 0) is not filled). tests/test_kernels.py holds it against
+    with a = half_k u, b = half_k v and D_n(a) = [sin(n a) / (n sin a)]^2, 1 where |sin a| < 1e-6
+    (antenna.dirichlet_power). ``beam`` = angle_tables(u0, v0, ...) [8, rows], ``direction`` =
+    angle_tables(du, dv, ...) [8, columns]. In double precision by the angle-difference identity
+    sin(x - y) = sin x cos y - cos x sin y (a few products per entry, no sine), then stored as float32 (gain,
+    rx [rows, ...]; a gain of shape (0, 0) is not filled). tests/test_kernels.py holds it against
     antenna.dirichlet_power in double precision."""
-    m, n = u0.size, du.size
-    sx, cx, snx, cnx = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    sy, cy, sny, cny = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    for j in range(n):
-        a = half_k * np.float64(du[j])
-        b = half_k * np.float64(dv[j])
-        sx[j], cx[j], snx[j], cnx[j] = np.sin(a), np.cos(a), np.sin(nx * a), np.cos(nx * a)
-        sy[j], cy[j], sny[j], cny[j] = np.sin(b), np.cos(b), np.sin(ny * b), np.cos(ny * b)
+    m, n = beam.shape[1], direction.shape[1]
+    sx, cx, snx, cnx = direction[0], direction[1], direction[2], direction[3]
+    sy, cy, sny, cny = direction[4], direction[5], direction[6], direction[7]
     with_gain = gain.shape[0] > 0
     row = np.empty(n)
     for i in range(m):
-        a0 = half_k * np.float64(u0[i])
-        b0 = half_k * np.float64(v0[i])
-        s0, c0, sn0, cn0 = np.sin(a0), np.cos(a0), np.sin(nx * a0), np.cos(nx * a0)
-        t0, d0, tn0, dn0 = np.sin(b0), np.cos(b0), np.sin(ny * b0), np.cos(ny * b0)
+        s0, c0, sn0, cn0 = beam[0, i], beam[1, i], beam[2, i], beam[3, i]
+        t0, d0, tn0, dn0 = beam[4, i], beam[5, i], beam[6, i], beam[7, i]
         p = np.float64(power[i])
         for j in range(n):  # selects and one division, no branch: the loop vectorises
             s = sx[j] * c0 - cx[j] * s0  # sin(a - a0)
@@ -537,3 +543,25 @@ def steered_gains(du, dv, u0, v0, half_k, nx, ny, elem, rx_scale, power, cols, g
                 gain[i, cols[j]] = row[j]
         for j in range(n):
             rx[i, cols[j]] = row[j] * np.float64(rx_scale[j]) * p
+
+
+@compiled_once
+@njit(cache=True, nogil=True)
+def weighted_rows(weight, rows, out):
+    """out[f, :] = sum over l of weight[f, l] rows[l, :] (weight [F, L], rows [L, C], out [F, C], float32):
+    the received power of every frame slot's lit beams at every cell. Accumulated in double precision, l in
+    ascending order, whatever the machine's threads (a BLAS product's summation order depends on its thread
+    count, so its float32 sums did on the process: 1 thread under the CLI, more under the Python API), and
+    stored as float32. A zero weight adds nothing."""
+    n_f, n_l = weight.shape
+    n_c = rows.shape[1]
+    acc = np.zeros((n_f, n_c))
+    for k in range(n_l):
+        for f in range(n_f):
+            x = np.float64(weight[f, k])
+            if x != 0.0:
+                for c in range(n_c):
+                    acc[f, c] += x * rows[k, c]
+    for f in range(n_f):
+        for c in range(n_c):
+            out[f, c] = acc[f, c]

@@ -26,7 +26,7 @@ from . import cells as cellmod
 from . import channel, geometry, seeds
 from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines
 from .constants import db_to_lin
-from .kernels import steered_gains
+from .kernels import angle_tables, steered_gains
 from .options import ConfigError
 
 FLOAT = np.float32  # gains, SNRs and angles are stored in float32 (7 significant digits suffice)
@@ -578,9 +578,9 @@ def _link_blocks(snap: Snapshot, links: np.ndarray, need_gain: bool = True, out:
         else:
             rx, dest = out[i:j], cols
         g = np.empty((j - i, cols.size), dtype=FLOAT) if need_gain else no_gain
-        steered_gains(snap.dir_u[s, cols], snap.dir_v[s, cols], snap.link_u0[sl], snap.link_v0[sl], half_k,
-                      arr.nx, arr.ny, snap.elem_peak_lin[s, cols], snap.rx_scale[s, cols], snap.link_power_w[sl],
-                      dest, g, rx)
+        steered_gains(angle_tables(snap.link_u0[sl], snap.link_v0[sl], half_k, arr.nx, arr.ny),
+                      angle_tables(snap.dir_u[s, cols], snap.dir_v[s, cols], half_k, arr.nx, arr.ny), arr.nx, arr.ny,
+                      snap.elem_peak_lin[s, cols], snap.rx_scale[s, cols], snap.link_power_w[sl], dest, g, rx)
         yield i, j, cols, (g if need_gain else None), rx
 
 

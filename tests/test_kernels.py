@@ -349,7 +349,7 @@ def test_steered_gains_are_the_double_precision_array_pattern(seed, m, n, nx, ny
     the same float32 inputs: within float32 rounding (a few parts in 1e8 of the peak, and of each entry above
     -30 dB), including directions on a beam's axis (|sin a| < 1e-6: factor 1) and grating lobes."""
     from lmcsn_opt.antenna import dirichlet_power
-    from lmcsn_opt.kernels import steered_gains
+    from lmcsn_opt.kernels import angle_tables, steered_gains
 
     rng = np.random.default_rng(seed)
     u0 = rng.uniform(-0.8, 0.8, m).astype(np.float32)
@@ -365,7 +365,9 @@ def test_steered_gains_are_the_double_precision_array_pattern(seed, m, n, nx, ny
     power = rng.uniform(1.0, 50.0, m)
     gain = np.empty((m, n), np.float32)
     rx = np.empty((m, n), np.float32)
-    steered_gains(du, dv, u0, v0, float(np.pi * spacing_wl), nx, ny, elem, scale, power, np.arange(n), gain, rx)
+    half_k = float(np.pi * spacing_wl)
+    beam, direction = angle_tables(u0, v0, half_k, nx, ny), angle_tables(du, dv, half_k, nx, ny)
+    steered_gains(beam, direction, nx, ny, elem, scale, power, np.arange(n), gain, rx)
     k = 2 * np.pi * spacing_wl
     ref = (dirichlet_power(k * (du.astype(float)[None] - u0.astype(float)[:, None]), nx)
            * dirichlet_power(k * (dv.astype(float)[None] - v0.astype(float)[:, None]), ny) * elem.astype(float))
@@ -375,6 +377,51 @@ def test_steered_gains_are_the_double_precision_array_pattern(seed, m, n, nx, ny
     assert np.all(np.abs(gain - ref)[big] <= 1e-6 * ref[big])
     assert np.all(np.abs(rx - ref_rx)[big] <= 1e-6 * ref_rx[big])
     rx_only = np.zeros((m, n + 3), np.float32)  # into columns 3, 4, ...: the others untouched
-    steered_gains(du, dv, u0, v0, float(np.pi * spacing_wl), nx, ny, elem, scale, power, np.arange(n) + 3,
-                  np.empty((0, 0), np.float32), rx_only)
+    steered_gains(beam, direction, nx, ny, elem, scale, power, np.arange(n) + 3, np.empty((0, 0), np.float32),
+                  rx_only)
     assert np.array_equal(rx_only[:, 3:], rx) and not rx_only[:, :3].any()
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n_f=st.integers(1, 6), n_l=st.integers(1, 30), n_c=st.integers(1, 40))
+def test_weighted_rows_is_the_ordered_double_precision_sum(seed, n_f, n_l, n_c):
+    """kernels.weighted_rows: the float64 sum over the links in ascending order (a Python loop, bit for bit),
+    stored as float32; zero weights skipped."""
+    from lmcsn_opt.kernels import weighted_rows
+
+    rng = np.random.default_rng(seed)
+    w = (rng.random((n_f, n_l)) < 0.5).astype(np.float32) * rng.choice([1.0, 0.5, 0.25], size=(n_f, n_l)).astype(
+        np.float32)
+    rows = (rng.lognormal(0.0, 3.0, (n_l, n_c)) * (rng.random((n_l, n_c)) < 0.7)).astype(np.float32)
+    out = np.empty((n_f, n_c), np.float32)
+    weighted_rows(w, rows, out)
+    ref = np.zeros((n_f, n_c))
+    for k in range(n_l):
+        for f in range(n_f):
+            if w[f, k] != 0:
+                ref[f] += float(w[f, k]) * rows[k].astype(np.float64)
+    assert np.array_equal(out, ref.astype(np.float32))
+
+
+def test_interference_does_not_depend_on_the_blas_threads():
+    """The interference of a frame (evaluate.frame_radio) is the same with 1 and 2 BLAS threads (the CLI sets
+    1, the Python API leaves the library's default): a BLAS product's float32 sums would not be."""
+    import subprocess
+    import sys
+
+    code = f"""
+import sys, numpy as np
+from lmcsn_opt import config, orbits, snapshot, scheme, evaluate
+cfg = config.load_study(r"{ROOT / 'tests' / 'small_paper.toml'}").scenario("ue100")
+scene = snapshot.build_scene(cfg)
+snap = snapshot.build_snapshot(scene, orbits.ephemeris_from_config(cfg, 1), 0)
+d, _ = scheme.make("round_robin", cfg).decide(snap, None)
+sys.stdout.write(evaluate.frame_radio(snap, d).interference_lin.tobytes().hex())
+"""
+    got = []
+    for threads in ("1", "2"):
+        env = dict(__import__("os").environ, OPENBLAS_NUM_THREADS=threads, OMP_NUM_THREADS=threads)
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        got.append(r.stdout)
+    assert got[0] == got[1] and len(got[0]) > 1000
