@@ -30,8 +30,8 @@ def cli(*args, pre: str = ""):
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("export") / "run"
-    proc = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", "studies/paper.toml", "--scenario", "ue100",
-                           "--snapshots", "2", "--schemes", ",".join(SCHEMES), "--out", str(out), "--quiet",
+    proc = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", "tests/small_paper.toml", "--scenario",
+                           "ue100", "--snapshots", "2", "--schemes", ",".join(SCHEMES), "--out", str(out), "--quiet",
                            "--no-figures"],
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr

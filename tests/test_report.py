@@ -28,7 +28,7 @@ SCHEMES7 = ("round_robin", "greedy", "illumination_lp", "illumination_lp_maxmin"
 def run_dir(tmp_path_factory):
     pytest.importorskip("matplotlib")
     out = tmp_path_factory.mktemp("report_run")
-    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(STUDY), "--scenario", "ue100", "--snapshots",
+    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(SMALL), "--scenario", "ue100", "--snapshots",
                         "2", "--schemes", "round_robin", "--workers", "1", "--quiet", "--out", str(out)],
                        capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr
@@ -43,8 +43,8 @@ def test_run_and_report_print_the_kpi_table_unless_quiet(run_dir, tmp_path):
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == (run_dir / "kpis.md").read_text().strip()
     out = tmp_path / "loud"
-    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(STUDY), "--scenario", "ue100", "--snapshots",
-                        "1", "--schemes", "round_robin", "--workers", "1", "--out", str(out)],
+    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(SMALL), "--scenario", "ue100", "--snapshots",
+                        "1", "--schemes", "round_robin", "--workers", "1", "--no-figures", "--out", str(out)],
                        capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr
     assert "## ue100 / round_robin" in r.stdout and f"wrote {out}/kpis.csv" in r.stdout
@@ -320,7 +320,7 @@ def test_report_drawn_in_two_processes_is_the_report_drawn_in_one(tmp_path):
 
     one = tmp_path / "one"
     r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(SMALL), "--snapshots", "1", "--schemes",
-                        "round_robin", "--workers", "1", "--quiet", "--out", str(one)],
+                        "round_robin", "--workers", "1", "--quiet", "--no-figures", "--out", str(one)],
                        capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr
     two = tmp_path / "two"

@@ -1,4 +1,4 @@
-"""`lmcsn run` end to end on the paper study: every KPI row present and finite, reproducible."""
+"""`lmcsn run` end to end on the paper study (on a part of its area): every KPI row present and finite, reproducible."""
 
 import csv
 import json
@@ -14,8 +14,8 @@ from lmcsn_opt.kpi import CP_KPI_IDS, KPI_IDS
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(out, *extra):
-    return subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(ROOT / "studies" / "paper.toml"),
+def _run(out, *extra):  # the reference study on a 6 x 6 deg part of its area (tests/small_paper.toml)
+    return subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(ROOT / "tests" / "small_paper.toml"),
                            "--scenario", "ue100", "--snapshots", "3", "--out", str(out), "--quiet", *extra],
                           capture_output=True, text=True, cwd=ROOT, timeout=600)
 

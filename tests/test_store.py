@@ -175,8 +175,10 @@ def test_sweep_run_has_grid_columns_and_seed_confidence_intervals(tmp_path):
 
     text = ((ROOT / "studies" / "sweep_seeds.toml").read_text().replace("[30, 50]", "[50]")
             .replace("[1, 2, 3]", "[1, 2]"))
-    # over a 6 x 6 deg part of the area (about 200 cells): what is tested is the sweep's bookkeeping
-    text += "\n[area]\nlat_min_deg = 31.0\nlat_max_deg = 37.0\nlon_min_deg = 97.0\nlon_max_deg = 103.0\n"
+    # over a 6 x 6 deg part of the area (about 200 cells), one warm-up snapshot: what is tested is the sweep's
+    # bookkeeping
+    text += ("\n[area]\nlat_min_deg = 31.0\nlat_max_deg = 37.0\nlon_min_deg = 97.0\nlon_max_deg = 103.0\n"
+             "\n[time]\nwarmup_snapshots = 1\n")
     study = tmp_path / "sweep.toml"
     study.write_text(text)
     r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--snapshots", "2", "--out",

@@ -41,13 +41,14 @@ def random_links(rng, n_cells: int, n_sats: int, per_cell: int, by_satellite: bo
 
 
 def small_paper_study(path, extra: str = ""):
-    """studies/paper.toml over a 4 x 4 deg box (about 100 service cells), written to ``path`` with ``extra``
-    TOML appended; returns ``path``."""
+    """studies/paper.toml over a 4 x 4 deg box (about 100 service cells) with 2 warm-up snapshots instead of 6,
+    written to ``path`` with ``extra`` TOML appended; returns ``path``."""
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "studies" / "paper.toml").read_text()
     for old, new in (("lat_min_deg = 25.0", "lat_min_deg = 31.0"), ("lat_max_deg = 45.0", "lat_max_deg = 35.0"),
-                     ("lon_min_deg = 90.0", "lon_min_deg = 98.0"), ("lon_max_deg = 110.0", "lon_max_deg = 102.0")):
+                     ("lon_min_deg = 90.0", "lon_min_deg = 98.0"), ("lon_max_deg = 110.0", "lon_max_deg = 102.0"),
+                     ("slot_s = 0.001", "warmup_snapshots = 2\nslot_s = 0.001")):
         assert old in text
         text = text.replace(old, new)
     path.write_text(text + extra)
