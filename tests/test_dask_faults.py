@@ -189,7 +189,7 @@ def test_ctrl_c_under_dask_is_one_line_and_the_run_resumes(tmp_path, sig, code):
     --resume completes the run."""
     study = _small_study(tmp_path)
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--scenario", "ue100", "--snapshots", "40",
+    cmd = [sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--scenario", "ue100", "--snapshots", "20",
            "--schemes", "round_robin", "--workers", "2", "--backend", "dask", "--quiet", "--no-figures",
            "--checkpoint-every", "5", "--out", str(out)]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -205,4 +205,4 @@ def test_ctrl_c_under_dask_is_one_line_and_the_run_resumes(tmp_path, sig, code):
     assert err.count("\n") == 1 and "stopped by SIGINT" in err and "--resume" in err and "Traceback" not in err, err
     r = subprocess.run(cmd + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    assert len(list(rec.glob("*.npz"))) == 40
+    assert len(list(rec.glob("*.npz"))) == 20

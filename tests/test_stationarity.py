@@ -158,7 +158,10 @@ def test_unbounded_backlog_drifts_with_the_study_length():
 # --- the same tables with 1 and 2 workers, and after resume -----------------------------------------------
 
 def _small_study(tmp_path, drops: int = 1) -> Path:
-    text = _paper_text((31.0, 35.0), (98.0, 102.0), ("n_snapshots = 600", f"n_snapshots = 600\ndrops = {drops}"))
+    """The paper study over 31-35 N, 98-102 E in ``drops`` drops of 2 warm-up snapshots each, with an
+    overloaded scenario (its hotspots drop traffic)."""
+    text = _paper_text((31.0, 35.0), (98.0, 102.0),
+                       ("n_snapshots = 600", f"n_snapshots = 600\ndrops = {drops}\nwarmup_snapshots = 2"))
     text += "\n[scenarios.overloaded.traffic]\nue_per_cell = 100\nue_per_hotspot_cell = 5000\n"
     p = tmp_path / "small.toml"
     p.write_text(text)

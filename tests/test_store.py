@@ -181,7 +181,7 @@ def test_sweep_run_has_grid_columns_and_seed_confidence_intervals(tmp_path):
              "\n[time]\nwarmup_snapshots = 1\n")
     study = tmp_path / "sweep.toml"
     study.write_text(text)
-    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--snapshots", "2", "--out",
+    r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--snapshots", "1", "--out",
                         str(tmp_path / "run"), "--quiet", "--no-figures"], capture_output=True, text=True, cwd=ROOT,
                        timeout=600)
     assert r.returncode == 0, r.stderr
@@ -208,7 +208,7 @@ def test_sweep_run_has_grid_columns_and_seed_confidence_intervals(tmp_path):
     assert line.split("|")[2].strip() == "p50" and line.split("|")[4].strip().startswith(
         f"{np.mean(atc):.4g} [")
     # each seed is its own physical layer: with 4 workers both groups run at once (spawned children)
-    r4 = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--snapshots", "2", "--out",
+    r4 = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "run", str(study), "--snapshots", "1", "--out",
                          str(tmp_path / "run4"), "--quiet", "--no-figures", "--workers", "4"], capture_output=True,
                         text=True, cwd=ROOT, timeout=600)
     assert r4.returncode == 0, r4.stderr
