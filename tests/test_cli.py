@@ -1,9 +1,12 @@
-"""Tests of the `lmcsn` command line, run as a real process (python -m lmcsn_opt.cli): one-line errors
-with exit code 2 for every bad input, the geometry output contract and the link budget against
-TR 38.811 / TR 38.821 closed forms."""
+"""Tests of the `lmcsn` command line: one-line errors with exit code 2 for every bad input, the geometry output
+contract and the link budget against TR 38.811 / TR 38.821 closed forms. `lmcsn run` runs as a real process
+(python -m lmcsn_opt.cli); the other commands through cli.main in this process (what that process calls), with
+its stdout, stderr and exit code, without an interpreter's start-up each."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import subprocess
@@ -20,8 +23,20 @@ K_B_DBW_PER_K_HZ = -228.5991  # 10 log10(1.380649e-23 J/K), CODATA 2018 exact k_
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
+    """`lmcsn ARGS`: `run` in a process of its own (it forks workers), any other command through cli.main here
+    (stdout, stderr and the exit code as the process would give them; argparse's exits included)."""
+    if args and args[0] == "run":
+        return subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", *args], cwd=ROOT, capture_output=True,
+                              text=True, timeout=120)
+    from lmcsn_opt import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = cli.main(list(args))
+        except SystemExit as exc:  # argparse: --help, --version, a usage error
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())
 
 
 def study_copy(tmp_path: Path, *replacements: tuple[str, str], name: str = "study.toml") -> Path:

@@ -60,7 +60,7 @@ def test_example_on_dask_gives_the_same_table(run2, tmp_path):
 
 def test_example_in_results_page_and_compare(run2, tmp_path):
     page = tmp_path / "RESULTS.md"
-    r = _cli("report", run2, "--results", page, "--quiet")
+    r = _cli("report", run2, "--results", page, "--quiet", "--no-figures")
     assert r.returncode == 0, r.stderr
     heads = [x for x in page.read_text().splitlines() if x.startswith("| KPI |")]
     assert heads and all("delay_fair" in h and "busy_cells" in h for h in heads)

@@ -169,8 +169,8 @@ def test_workers_are_lowered_to_what_memory_allows(monkeypatch, capsys):
 
 
 def test_workers_beyond_the_machine_are_capped(tmp_path, capsys):
-    code = cli.main(["run", str(PAPER), "--scenario", "ue100", "--snapshots", "1", "--schemes", "round_robin",
-                     "--workers", "1000", "--out", str(tmp_path / "run")])
+    code = cli.main(["run", str(ROOT / "tests" / "small_paper.toml"), "--scenario", "ue100", "--snapshots", "1",
+                     "--schemes", "round_robin", "--workers", "1000", "--no-figures", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err
     assert code == 0, err
     most = 2 * (os.cpu_count() or 1)

@@ -64,7 +64,7 @@ def test_each_scenario_runs_its_own_schemes(tmp_path):
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "schemes" in bad.stderr
     # the results page: each scenario's table has its own schemes, and its command no --schemes
     page = tmp_path / "RESULTS.md"
-    rep = _cli("report", tmp_path / "w1", "--results", page, "--quiet")
+    rep = _cli("report", tmp_path / "w1", "--results", page, "--quiet", "--no-figures")
     assert rep.returncode == 0, rep.stderr
     text = page.read_text()
     assert f"lmcsn run {study} --snapshots 2 --out {tmp_path / 'w1'}`" in text

@@ -199,7 +199,7 @@ def test_sweep_run_has_grid_columns_and_seed_confidence_intervals(tmp_path):
     # the results page of the run: one column per scheme, the ATC p50 mean over the seeds with its interval
     page = tmp_path / "docs" / "RESULTS.md"
     r = subprocess.run([sys.executable, "-m", "lmcsn_opt.cli", "report", str(tmp_path / "run"), "--results", str(page),
-                        "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+                        "--quiet", "--no-figures"], capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr
     text = page.read_text()
     atc = [float(x["p50"]) for x in rows if x["kpi"] == "area_traffic_capacity" and x["scheme"] == "round_robin"]
