@@ -417,7 +417,7 @@ def build_snapshot(scene: Scene, ephem, index: int, label: int | None = None) ->
         # highest elevation = smallest Earth-central angle for satellites at one altitude; the exact
         # elevation is then computed for the chosen pairs only
         rhat = r_all / np.linalg.norm(r_all, axis=-1, keepdims=True)
-        best = np.argmax(rhat @ scene.margin_pos_m.T, axis=0)
+        best = np.argmax(scene.margin_pos_m @ rhat.T, axis=1)  # [margin, satellite]: each row's argmax
         dvec = r_all[best] - scene.margin_pos_m
         best_el = np.arcsin(np.clip(np.einsum("mk,mk->m", dvec, scene.margin_up)
                                     / np.linalg.norm(dvec, axis=-1), -1, 1))
