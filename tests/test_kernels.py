@@ -383,11 +383,12 @@ def test_steered_gains_are_the_double_precision_array_pattern(seed, m, n, nx, ny
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), n_f=st.integers(1, 6), n_l=st.integers(1, 30), n_c=st.integers(1, 40))
+@given(seed=st.integers(0, 2**31 - 1), n_f=st.integers(1, 6), n_l=st.integers(1, 90), n_c=st.integers(1, 40))
 def test_weighted_rows_is_the_ordered_double_precision_sum(seed, n_f, n_l, n_c):
-    """kernels.weighted_rows: the float64 sum over the links in ascending order (a Python loop, bit for bit),
-    stored as float32; zero weights skipped."""
-    from lmcsn_opt.kernels import weighted_rows
+    """kernels.weighted_rows: blocks of LINK_BLOCK links in ascending order, each summed in float32 (zero weights
+    skipped) and added into a float64 total, stored as float32 (a numpy loop, bit for bit); within 1e-6 of the
+    double-precision sum."""
+    from lmcsn_opt.kernels import LINK_BLOCK, weighted_rows
 
     rng = np.random.default_rng(seed)
     w = (rng.random((n_f, n_l)) < 0.5).astype(np.float32) * rng.choice([1.0, 0.5, 0.25], size=(n_f, n_l)).astype(
@@ -396,11 +397,18 @@ def test_weighted_rows_is_the_ordered_double_precision_sum(seed, n_f, n_l, n_c):
     out = np.empty((n_f, n_c), np.float32)
     weighted_rows(w, rows, out)
     ref = np.zeros((n_f, n_c))
-    for k in range(n_l):
+    for k0 in range(0, n_l, LINK_BLOCK):
         for f in range(n_f):
-            if w[f, k] != 0:
-                ref[f] += float(w[f, k]) * rows[k].astype(np.float64)
+            part = None
+            for k in range(k0, min(k0 + LINK_BLOCK, n_l)):
+                if w[f, k] != 0:
+                    term = w[f, k] * rows[k]  # float32
+                    part = term if part is None else part + term
+            if part is not None:
+                ref[f] += part.astype(np.float64)
     assert np.array_equal(out, ref.astype(np.float32))
+    exact = w.astype(np.float64) @ rows.astype(np.float64)
+    assert np.allclose(out, exact, rtol=1e-6, atol=0.0)
 
 
 def test_interference_does_not_depend_on_the_blas_threads():
