@@ -9,7 +9,7 @@ the report). docs/PERFORMANCE.md, "Memory estimate", holds it against measured p
 What is counted, per process of a run (pipeline.run_local / pipeline.run_groups):
 - building one snapshot (snapshot.build_snapshot): the look angles of the candidate satellites toward every
   target cell, the full-ring distance matrix [target satellite, satellite], the nearest-satellite search
-  of the margin cells [satellite, margin cell] (and numpy's contiguous copy for argmax along axis 0), the
+  of the margin cells [margin cell, satellite] (its argmax along the last axis: no copy), the
   [interfering satellite, cell] arrays (float64 while built, float32 kept), the sample-point SNRs;
 - each chain (runner.StoredChain): its scene, UEs (drop_ues), ephemeris, traffic backlog and PF averages;
   a user-plane step: the dense received-SNR rows of the lit links (evaluate.frame_radio), the per-UE
@@ -73,7 +73,7 @@ def uses_cvxpy(name: str) -> bool:
 # each checked against tracemalloc on its stage alone (docs/PERFORMANCE.md, "Memory estimate") ----------
 B_LOOK_CAND = 64  # satellite_sets.look_angles on the candidates: range, elevation, azimuth and temporaries, f64
 B_RING = 64  # full-ring check: [target, sat, 3] difference, its square, the sum, the norm (f64) and argsort
-B_MARGIN = 16  # rhat @ margin_pos.T [sat, margin] f64 and argmax's contiguous copy along axis 0
+B_MARGIN = 8  # margin_pos @ rhat.T [margin, sat] f64 (argmax along its last axis makes no copy)
 B_MARGIN_DIR = 48  # direction cosines of the interfering satellites toward the margin links' cells
 B_IC_LIVE = 73  # [interf, cell] alive through build_snapshot: el, slant, azimuth, pg, u, v, w, elem (f64), vis
 B_IC_PEAK = 170  # ... plus the SSB gain's temporaries (two Dirichlet factors, element pattern, f64)
@@ -362,7 +362,7 @@ def snapshot_terms(cfg: Config, k: Counts) -> list[Term]:
          Term(*K["sats"], B_RING * k.n_target_sats * k.n_sats, "full-ring distances [target sat, sat]")],
         # the margin cells' nearest satellites, with the [interf, cell] arrays alive
         [Term(*K["cells"], B_IC_LIVE * ic, "[interfering sat, cell] arrays"),
-         Term(*K["margin"], B_MARGIN * k.n_sats * k.n_margin, "nearest satellite of the margin cells [sat, margin]"),
+         Term(*K["margin"], B_MARGIN * k.n_sats * k.n_margin, "nearest satellite of the margin cells [margin, sat]"),
          Term(*K["margin"], B_MARGIN_DIR * k.n_interf * k.n_margin_links, "direction cosines toward the margin")],
         [Term(*K["cells"], B_IC_LIVE * ic, "[interfering sat, cell] arrays"),
          Term(*K["points"], B_POINT * k.n_target_links * k.n_points, "sample-point SNRs [target link, point]")],
