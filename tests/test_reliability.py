@@ -160,14 +160,15 @@ def _alive(pid: int) -> bool:
         return False
 
 
-RUN3 = ("--scenario", "ue100", "--snapshots", "3", "--schemes", "round_robin,greedy", "--workers", "2", "--quiet",
-        "--no-figures")
+# the reference study's 6 x 6 deg part over 40 snapshots: long enough (about 5 s here) to be stopped midway
+RUN40 = ("--scenario", "ue100", "--snapshots", "40", "--schemes", "round_robin,greedy", "--workers", "2", "--quiet",
+         "--no-figures")
 
 
 @pytest.fixture(scope="module")
 def clean_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("clean") / "run"
-    proc = run("run", str(PAPER), *RUN3, "--out", str(out))
+    proc = run("run", str(SMALL), *RUN40, "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     return out
 
@@ -175,7 +176,7 @@ def clean_run(tmp_path_factory):
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_signal_stops_every_child_and_leaves_a_resumable_run(tmp_path, clean_run, sig, code):
     out = tmp_path / "run"
-    p = subprocess.Popen([sys.executable, "-m", "lmcsn_opt.cli", "run", str(PAPER), *RUN3, "--out", str(out)],
+    p = subprocess.Popen([sys.executable, "-m", "lmcsn_opt.cli", "run", str(SMALL), *RUN40, "--out", str(out)],
                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     t0 = time.monotonic()
     kids: list = []
@@ -197,7 +198,7 @@ def test_signal_stops_every_child_and_leaves_a_resumable_run(tmp_path, clean_run
     assert "Traceback" not in err and err.count("\n") == 1 and "--resume" in err, err
     m = json.loads((out / "manifest.json").read_text())
     assert m["complete"] is False and m["interrupted"] == sig.name
-    proc = run("run", str(PAPER), *RUN3, "--out", str(out), "--resume")
+    proc = run("run", str(SMALL), *RUN40, "--out", str(out), "--resume")
     assert proc.returncode == 0, proc.stderr
     assert kpi_table(out) == kpi_table(clean_run)  # the resumed run is the uninterrupted one
     assert not list(out.rglob(".*.tmp"))
