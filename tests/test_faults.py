@@ -210,7 +210,7 @@ def test_the_disk_estimate_covers_what_a_run_writes(tmp_path, capsys):
 
     out = tmp_path / "run"
     assert cli.main(["run", str(PAPER), "--scenario", "ue300", "--snapshots", "3", "--schemes", "round_robin",
-                     "--workers", "1", "--out", str(out)]) == 0
+                     "--workers", "1", "--no-figures", "--out", str(out)]) == 0  # records and state: no figures
     err = capsys.readouterr().err
     assert f"lmcsn: run into {out.resolve()}: about " in err and "MB on disk (" in err
     study = load_study(PAPER)
