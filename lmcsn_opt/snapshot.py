@@ -262,8 +262,9 @@ class Snapshot:
     def rx_point_rows(self, links: np.ndarray, cells: np.ndarray | None = None) -> np.ndarray:
         """Dense float32 [len(links), len(cells), point]: received power over noise at every sample point of
         ``cells`` (default: every target cell) from each of ``links`` when lit (0 where the point does not see
-        its satellite): the interference at the UE positions, computed as rx_rows computes it at the centres
-        (the gains at the points, point_gains)."""
+        its satellite): the interference at the UE positions, from the gains at the points (point_gains) and
+        the float32 Dirichlet factors (rx_rows computes the centres' in double precision, kernels.steered_gains:
+        the two agree to about 1e-5)."""
         links = np.asarray(links, dtype=np.int64)
         cells = np.arange(self.scene.n_cells) if cells is None else np.asarray(cells, dtype=np.int64)
         li = np.repeat(links, cells.size)
@@ -560,6 +561,8 @@ def _link_blocks(snap: Snapshot, links: np.ndarray, need_gain: bool = True, out:
     received SNRs go into its rows i:j at the visible cells' columns instead (and the block yielded is that
     view). Every entry is computed by the same operations whichever links are asked for, so rows do not
     depend on the set they are computed with."""
+    if out is not None and need_gain:
+        raise ValueError("_link_blocks: the gains are not written into out (need_gain=False with out)")
     arr = snap.scene.service_array
     half_k = float(np.pi * arr.spacing_wl)
     rows = snap.link_row[links]

@@ -31,7 +31,7 @@ def run(*args: str) -> subprocess.CompletedProcess:
     from lmcsn_opt import cli
 
     out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+    with contextlib.chdir(ROOT), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
             code = cli.main(list(args))
         except SystemExit as exc:  # argparse: --help, --version, a usage error

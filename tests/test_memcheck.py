@@ -51,6 +51,8 @@ def test_estimate_within_factor_1_3_of_measured_peak(tmp_path, name, workers, sn
     # and from above: an estimate counting its largest term twice falls outside the band too, where that term is
     # more than 0.55 of the peak (a smaller one doubled may stay inside a band of 1.5: sats with 2 workers, whose
     # margin term is 0.51 of its peak since the margin search lost its copy, measured 1.495)
+    if (name, workers) != ("sats", 2):  # the other cases are dominated by their key: the check runs for them
+        assert largest > 0.55 * r["measured"], (name, largest, r["measured"])
     if largest > 0.55 * r["measured"]:
         assert (r["estimate"] + largest) / r["measured"] > 1.5, (name, largest, r["measured"])
 
