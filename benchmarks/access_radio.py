@@ -9,15 +9,14 @@ Prints the Markdown table of docs/MODEL.md ("Random access with the radio").
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from lmcsn_opt.study_run import run_study  # noqa: E402
+from _variants import run_variant  # noqa: E402
 
 VARIANTS = [
     ("collisions only (before)", {}),
@@ -29,16 +28,6 @@ VARIANTS = [
 ]
 
 
-def study_text(keys: dict) -> str:
-    """studies/paper.toml with an [access] table holding a variant's keys."""
-    text = (ROOT / "studies" / "paper.toml").read_text()
-    extra = "".join(f'{k} = "{v}"\n' for k, v in keys.items())
-    if "[access]\n" in text:
-        return text.replace("[access]\n", "[access]\n" + extra, 1)
-    return text.replace("[kpi]\n", "[access]\n" + extra + "\n[kpi]\n", 1) if "[kpi]\n" in text else \
-        text + "\n[access]\n" + extra
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--snapshots", type=int, default=6)
@@ -48,13 +37,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for i, (label, keys) in enumerate(VARIANTS):
-        path = out / f"paper_{i}.toml"
-        path.write_text(study_text(keys))
-        t = time.perf_counter()
-        run = run_study(path, schemes=["round_robin"], snapshots=args.snapshots, out=out / f"run_{i}", workers=2,
-                        overwrite=True, open_tables=False, figures=False)
-        kpi = {(r["scenario"], r["scheme"], r["kpi"]): r for r in csv.DictReader(open(Path(run) / "kpis.csv"))}
-        rows.append((label, kpi, time.perf_counter() - t))
+        _, kpi, wall = run_variant(out, i, "access", keys, snapshots=args.snapshots)
+        rows.append((label, kpi, wall))
         print(label, f"{rows[-1][2]:.0f} s", file=sys.stderr)
     print(f"Reference study, both scenarios, {args.snapshots} snapshots after the warm-up "
           f"(`python benchmarks/access_radio.py --snapshots {args.snapshots}`); means over cells and snapshots:\n")

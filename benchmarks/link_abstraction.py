@@ -11,7 +11,6 @@ Prints one Markdown table (the one in docs/MODEL.md, "Link abstraction and inter
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import time
 from pathlib import Path
@@ -22,7 +21,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from lmcsn_opt import config, evaluate, orbits, scheme, snapshot, traffic  # noqa: E402
-from lmcsn_opt.study_run import run_study  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _variants import run_variant  # noqa: E402
 
 VARIANTS = [  # (label, [radio] keys)
     ("attenuated Shannon, no overhead, centre (before)", dict(link_abstraction="attenuated_shannon",
@@ -41,13 +42,6 @@ VARIANTS = [  # (label, [radio] keys)
                                           interference_at="points")),
 ]
 KPIS = ("area_traffic_capacity", "user_experienced_data_rate", "spectral_efficiency", "service_availability")
-
-
-def study_text(radio: dict) -> str:
-    """studies/paper.toml with the [radio] keys of a variant."""
-    text = (ROOT / "studies" / "paper.toml").read_text()
-    extra = "".join(f"{k} = {v!r}\n".replace("'", '"') for k, v in radio.items())
-    return text.replace("[radio]\n", "[radio]\n" + extra, 1)
 
 
 def sinr_and_cost(cfg, n: int) -> tuple[np.ndarray, float]:
@@ -84,15 +78,9 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for label, radio in VARIANTS:
-        path = out / f"paper_{len(rows)}.toml"
-        path.write_text(study_text(radio))
-        t = time.perf_counter()
-        run = run_study(path, scenario="ue100", schemes=["round_robin"], snapshots=args.snapshots,
-                        out=out / f"run_{len(rows)}", workers=2, overwrite=True, open_tables=False, figures=False)
-        wall = time.perf_counter() - t
-        kpi = {(r["kpi"]): r for r in csv.DictReader(open(Path(run) / "kpis.csv"))
-               if r["scheme"] == "round_robin" and r["scenario"] == "ue100"}
+    for i, (label, radio) in enumerate(VARIANTS):
+        path, by_key, wall = run_variant(out, i, "radio", radio, scenario="ue100", snapshots=args.snapshots)
+        kpi = {k: r for (sc, sch, k), r in by_key.items() if sch == "round_robin" and sc == "ue100"}
         cfg = config.load_study(path).scenario("ue100")
         q, cost = sinr_and_cost(cfg, min(args.snapshots, 3))
         rows.append((label, kpi, q, cost, wall))
