@@ -111,7 +111,9 @@ class Radio:
         out = np.ones(ue.size, dtype=bool)
         if self.snr_max_db is not None:
             snr_db = np.minimum(self.snr_max_db[ue], self.target_snr_db + (attempt - 1) * self.ramping_step_db)
-            out &= rng.random(ue.size) < detection_probability(10.0 ** (snr_db / 10.0), self.gain)
+            # the UEs below full power share the few SNRs of the ramp: each distinct SNR evaluated once
+            level, which = np.unique(snr_db, return_inverse=True)
+            out &= rng.random(ue.size) < detection_probability(10.0 ** (level / 10.0), self.gain)[which]
         if self.msg_ok is not None:
             out &= self.msg_ok[ue]
         return out

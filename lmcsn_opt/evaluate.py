@@ -24,11 +24,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from .inbeam import PF_AVG_FLOOR_BPS, pf_schedule, pf_shares, share_schedule
-from .kernels import weighted_rows
-from .linkrate import lit_point_pairs, lit_rx_rows, near_pairs, spectral_efficiency
+from .kernels import angle_tables, point_interference, weighted_rows
+from .linkrate import lit_rx_rows, spectral_efficiency
 
 if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
     from .config import Config
@@ -73,7 +72,7 @@ def frame_radio(snap: Snapshot, decision) -> FrameRadio:
         bc = snap.link_cell[best]
         serve[bf, bc] = best
     if snap.scene.cfg.radio.interference_at == "points":
-        interf = _interference_at_points(snap, alpha, power_share, bf, best, bc)
+        interf = _interference_at_points(snap, alpha, power_share, serve, bf, best, bc)
     else:
         interf = _interference_at_centres(snap, alpha, power_share, bf, best, bc)
     lit_share = (serve >= 0).mean(axis=0)
@@ -88,60 +87,79 @@ def frame_radio(snap: Snapshot, decision) -> FrameRadio:
     return FrameRadio(serve, interf, lit_share, energy, int(tl.sum()))
 
 
-def _interference_at_centres(snap: Snapshot, alpha, power_share, bf, best, bc) -> np.ndarray:
+def _lit_weights(snap: Snapshot, alpha, power_share):
+    """(links lit in at least one slot, [slot, lit link] float32 weights: lit x power share, their dense
+    [lit link, cell] received SNR at every target cell centre)."""
+    ever = np.flatnonzero(alpha.any(axis=0))
+    w_all = np.ascontiguousarray(alpha[:, ever], dtype=FLOAT)
+    if power_share is not None:
+        w_all *= power_share[:, ever].astype(FLOAT)
+    return ever, w_all, lit_rx_rows(snap, ever)
+
+
+def _centre_sum(snap: Snapshot, ever, w_all, rows, power_share, bf, best, bc) -> np.ndarray:
     """[slot, cell] float32 interference over noise at every target cell centre, the serving link's own beam
-    (best, lighting cell bc in slot bf) taken out."""
-    F, nc = alpha.shape[0], snap.scene.n_cells
-    interf = np.zeros((F, nc), dtype=FLOAT)
+    (best, lighting cell bc in slot bf) taken out, not yet clipped at 0."""
+    interf = np.zeros((w_all.shape[0], snap.scene.n_cells), dtype=FLOAT)
     # every slot's received power at every cell centre at once: [slot, lit link] weights times the dense
     # [lit link, cell] block of the links lit at least once (computed for those links only; about two
-    # thirds of its entries are non-zero, and one dense float32 product is about 20 times faster than a
-    # sparse product per slot)
-    ever = np.flatnonzero(alpha.any(axis=0))
+    # thirds of its entries are non-zero; kernels.weighted_rows)
     if ever.size:
-        rows = lit_rx_rows(snap, ever)
-        w_all = np.ascontiguousarray(alpha[:, ever], dtype=FLOAT)
-        if power_share is not None:
-            w_all *= power_share[:, ever].astype(FLOAT)
         weighted_rows(w_all, rows, interf)
         if best.size:
             own = rows[np.searchsorted(ever, best), bc]
             ws = 1.0 if power_share is None else power_share[bf, best]
             # one serving link per (slot, cell): the subtraction has no repeated index
             interf[bf, bc] -= (own * ws).astype(FLOAT)
+    return interf
+
+
+def slot_bits(lit: np.ndarray) -> np.ndarray:
+    """uint64 [row, word]: bit f % 64 of word f // 64 set where lit[row, f] (bool [row, slot])."""
+    n, F = lit.shape
+    padded = np.zeros((n, -(-F // 64) * 64), dtype=bool)
+    padded[:, :F] = lit
+    return np.ascontiguousarray(np.packbits(padded, axis=1, bitorder="little")).view("<u8").astype(np.uint64)
+
+
+def _interference_at_centres(snap: Snapshot, alpha, power_share, bf, best, bc) -> np.ndarray:
+    """[slot, cell] float32 interference over noise at every target cell centre, the serving link's own beam
+    (best, lighting cell bc in slot bf) taken out."""
+    ever, w_all, rows = _lit_weights(snap, alpha, power_share)
+    interf = _centre_sum(snap, ever, w_all, rows, power_share, bf, best, bc)
     np.maximum(interf, 0.0, out=interf)
     return interf
 
 
-def _interference_at_points(snap: Snapshot, alpha, power_share, bf, best, bc) -> np.ndarray:
-    """[slot, cell, point] float32 interference over noise at every sample point of every target cell, the
-    serving beam (best, lighting cell bc in slot bf) taken out: each lit beam whose main lobe or first
-    radio.point_interference_sidelobes side lobes reach a cell (Snapshot.near_pairs) taken at the cell's
-    sample points (Snapshot.rx_point_pairs), the others, whose side lobes far out vary little across a cell, at
-    its centre (docs/MODEL.md, Interference at the UE)."""
+def _interference_at_points(snap: Snapshot, alpha, power_share, serve, bf, best, bc) -> np.ndarray:
+    """[slot, cell, point] float32 interference over noise at every sample point of the target cells a slot
+    lights (0 at the cells it leaves dark), the serving beam (best, lighting cell bc in slot bf) taken out:
+    each lit beam whose main lobe or first radio.point_interference_sidelobes side lobes reach a cell (the
+    test of Snapshot.near_pairs) taken at the cell's sample points, the others, whose side lobes far out vary
+    little across a cell, at its centre (kernels.point_interference; docs/MODEL.md, Interference at the UE).
+    A snapshot without point gains (a toy) has its sample points at the centres."""
     F, nc, P = alpha.shape[0], snap.scene.n_cells, snap.scene.n_points
-    ever = np.flatnonzero(alpha.any(axis=0))
-    interf = np.zeros((F, nc, P), dtype=FLOAT)
-    if ever.size == 0:
-        return interf
-    rows = lit_rx_rows(snap, ever)
-    w_all = np.ascontiguousarray(alpha[:, ever], dtype=FLOAT)
-    if power_share is not None:
-        w_all *= power_share[:, ever].astype(FLOAT)
-    centre = np.empty((F, nc), dtype=FLOAT)
-    weighted_rows(w_all, rows, centre)
-    interf[:] = centre[:, :, None]  # every lit beam at the centre, the serving one included
-    k, ci = near_pairs(snap, ever, snap.scene.cfg.radio.point_interference_sidelobes)
-    if k.size:  # the near beams moved from the centre to the points
-        delta = lit_point_pairs(snap, ever[k], ci) - rows[k, ci][:, None]  # [pair, point]
-        cols = (ci[:, None] * P + np.arange(P)).ravel()
-        move = sp.csr_matrix((delta.ravel(), (np.repeat(k, P), cols)), shape=(ever.size, nc * P))
-        interf.reshape(F, -1)[:] += np.asarray(move.T.dot(w_all.T).T, dtype=FLOAT)
-    if best.size:
-        ws = 1.0 if power_share is None else power_share[bf, best][:, None]
-        interf[bf, bc] -= (lit_point_pairs(snap, best, bc) * ws).astype(FLOAT)
-    np.maximum(interf, 0.0, out=interf)
-    return interf
+    ever, w_all, rows = _lit_weights(snap, alpha, power_share)
+    centre = _centre_sum(snap, ever, w_all, rows, power_share, bf, best, bc)
+    acc = np.zeros((nc, F, -(-P // 4) * 4))  # the points padded to whole vectors of 4 doubles (faster adds)
+    if ever.size and hasattr(snap, "point_gains"):
+        pg = snap.point_gains
+        arr = snap.scene.service_array
+        u0, v0 = snap.link_u0[ever], snap.link_v0[ever]
+        row = snap.link_row[ever].astype(np.int64)
+        row_link = np.lexsort((np.arange(ever.size), row))  # the lit links satellite by satellite
+        point_interference(np.searchsorted(row[row_link], np.arange(snap.sat_interf.size + 1)), row_link, u0, v0,
+                           angle_tables(u0, v0, float(np.pi * arr.spacing_wl), arr.nx, arr.ny),
+                           snap.link_power_w[ever].astype(np.float64), np.ascontiguousarray(w_all.T),
+                           slot_bits(w_all.T != 0), slot_bits(serve.T >= 0),
+                           np.where(serve.T >= 0, np.searchsorted(ever, serve.T), -1), snap.dir_u, snap.dir_v,
+                           np.float32(arr.nx * arr.spacing_wl), np.float32(arr.ny * arr.spacing_wl),
+                           np.float32(snap.scene.cfg.radio.point_interference_sidelobes + 1),
+                           pg.cell_ptr, pg.cell_pair, pg.pair_row, pg.tables, pg.scale, rows, arr.nx, arr.ny, acc)
+    out = acc[:, :, :P].transpose(1, 0, 2) + centre[:, :, None]
+    out[serve < 0] = 0.0
+    np.maximum(out, 0.0, out=out)
+    return out.astype(FLOAT)
 
 
 @dataclass(frozen=True)

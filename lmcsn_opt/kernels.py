@@ -81,10 +81,13 @@ def compiled_once(dispatcher):
 
 
 def _arrays(text: str) -> tuple:
-    """numba argument types from a compact spec: 'f1 s2 i1 b2 i f b' (C-contiguous writable arrays of
-    float64 / float32 / int64 / bool of 1 or 2 dimensions; int64, float64, bool scalars)."""
-    scalar = {"f": nb_types.float64, "s": nb_types.float32, "i": nb_types.int64, "b": nb_types.boolean}
-    return tuple(scalar[t[0]] if len(t) == 1 else nb_types.Array(scalar[t[0]], int(t[1]), "C") for t in text.split())
+    """numba argument types from a compact spec: 'f1 s2 i1 u2 b2 s2r i f s b' (C-contiguous arrays of float64
+    / float32 / int64 / uint64 / bool of 1 to 3 dimensions, writable, or read-only with a trailing r (a snapshot's
+    arrays); int64, float64, float32, bool scalars)."""
+    scalar = {"f": nb_types.float64, "s": nb_types.float32, "i": nb_types.int64, "u": nb_types.uint64,
+              "b": nb_types.boolean}
+    return tuple(scalar[t[0]] if len(t) == 1 else nb_types.Array(scalar[t[0]], int(t[1]), "C", readonly=t.endswith("r"))
+                 for t in text.split())
 
 
 # The argument types each loop of the default chain (round robin, proportional fair) is called with, to compile
@@ -96,6 +99,7 @@ SIGNATURES = {
     "balanced_assignment": "i1 i1 f1 i",
     "steered_gains": "f2 f2 i i s1 s1 f1 i1 s2 s2",
     "weighted_rows": "s2 s2 s2",
+    "point_interference": "i1 i1 s1 s1 f2 f1 s2 u2 u2 i2 s2r s2r s s s i1r i1r i1r f3r s2r s2 i i f3",
 }
 
 
@@ -507,6 +511,42 @@ def angle_tables(x: np.ndarray, y: np.ndarray, half_k: float, nx: int, ny: int) 
                      np.sin(b), np.cos(b), np.sin(ny * b), np.cos(ny * b)])
 
 
+def point_angle_tables(x: np.ndarray, y: np.ndarray, half_k: float, nx: int, ny: int) -> np.ndarray:
+    """float64 [pair, 8, point]: angle_tables' eight values for the directions x[q, p], y[q, p] ([pair, point]),
+    a pair's points side by side for each value (as point_interference reads them). sin and cos of a = half_k x
+    and b = half_k y by numpy, those of nx a and ny b by de Moivre, (cos a + i sin a)^n (multiple_angles:
+    products only, at half the cost of four more sines and cosines; within 1e-14 of them)."""
+    a = half_k * np.asarray(x, dtype=np.float64)
+    b = half_k * np.asarray(y, dtype=np.float64)
+    out = np.empty((a.shape[0], 8, a.shape[1]))
+    for col, ang, n in ((0, a, nx), (4, b, ny)):
+        multiple_angles(np.sin(ang), np.cos(ang), n, out, col)
+    return out
+
+
+@compiled_once
+@njit(cache=True, nogil=True)
+def multiple_angles(sin_x, cos_x, n, tables, col):
+    """tables[:, col:col + 4] = sin x, cos x, sin(n x), cos(n x) from sin_x, cos_x [pair, point] (tables
+    [pair, 8, point]; n >= 1): the last two the imaginary and real parts of (cos x + i sin x)^n by squaring
+    and multiplying."""
+    for q in range(sin_x.shape[0]):
+        for p in range(sin_x.shape[1]):
+            br, bi = cos_x[q, p], sin_x[q, p]  # the base cos x + i sin x
+            tables[q, col, p] = bi
+            tables[q, col + 1, p] = br
+            rr, ri = 1.0, 0.0
+            e = n
+            while e > 0:
+                if e & 1:
+                    rr, ri = rr * br - ri * bi, rr * bi + ri * br
+                e >>= 1
+                if e > 0:
+                    br, bi = br * br - bi * bi, 2.0 * br * bi
+            tables[q, col + 2, p] = ri
+            tables[q, col + 3, p] = rr
+
+
 @compiled_once
 @njit(cache=True, nogil=True, error_model="numpy")  # no zero-division check (none can occur): the loop vectorises
 def steered_gains(beam, direction, nx, ny, elem, rx_scale, power, cols, gain, rx):
@@ -582,3 +622,101 @@ def weighted_rows(weight, rows, out):
     for f in range(n_f):
         for c in range(n_c):
             out[f, c] = acc[f, c]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _steered_power(beam, k, tables, q, p, nx, ny):
+    """D_nx(a - a0_k) D_ny(b - b0_k) of beam k (angle_tables column k) toward point p of pair q (tables
+    [pair, 8, point], point_angle_tables), in double precision: steered_gains' operations for one entry."""
+    s = tables[q, 0, p] * beam[1, k] - tables[q, 1, p] * beam[0, k]  # sin(a - a0)
+    t = tables[q, 4, p] * beam[5, k] - tables[q, 5, p] * beam[4, k]  # sin(b - b0)
+    small_s = abs(s) < 1e-6
+    small_t = abs(t) < 1e-6
+    num = ((1.0 if small_s else tables[q, 2, p] * beam[3, k] - tables[q, 3, p] * beam[2, k])
+           * (1.0 if small_t else tables[q, 6, p] * beam[7, k] - tables[q, 7, p] * beam[6, k]))
+    den = (1.0 if small_s else nx * s) * (1.0 if small_t else ny * t)
+    r = num / den
+    return r * r
+
+
+@compiled_once
+@njit(cache=True, nogil=True, error_model="numpy")
+def point_pair_gains(beam, pair, power, tables, scale, nx, ny, out):
+    """out[k, p] = received power over noise of beam k (angle_tables column k, conducted power power[k]) at
+    sample point p of its pair pair[k] (a (satellite, cell) pair of the snapshot's point gains, -1: not a pair,
+    0): D_nx D_ny x scale[q, p] (element gain x elements x path gain / noise) x power, in double precision,
+    stored in ``out`` [k, point] (float32). ``tables`` [pair, 8, point]: point_angle_tables. point_rx."""
+    n_p = out.shape[1]
+    for k in range(pair.size):
+        q = pair[k]
+        for p in range(n_p):
+            if q < 0:
+                out[k, p] = 0.0
+            else:
+                out[k, p] = _steered_power(beam, k, tables, q, p, nx, ny) * np.float64(scale[q, p]) * power[k]
+
+
+# the index of a uint64's lowest set bit by one multiply: bit i times this de Bruijn sequence has i's own top 6 bits
+DE_BRUIJN_64 = np.uint64(0x03F79D71B4CB0A89)
+DE_BRUIJN_INDEX = np.empty(64, dtype=np.int64)
+DE_BRUIJN_INDEX[(np.left_shift(np.uint64(1), np.arange(64, dtype=np.uint64)) * DE_BRUIJN_64) >> np.uint64(58)] = \
+    np.arange(64)
+
+
+@compiled_once
+@njit(cache=True, nogil=True, error_model="numpy")
+def point_interference(row_ptr, row_link, u0, v0, beam, power, weight, link_slots, lit_slots, serve_index, dir_u,
+                       dir_v, width_u, width_v, lim, cell_ptr, cell_pair, pair_row, tables, scale, centre_rows, nx, ny,
+                       acc):
+    """The interference at the UE sample points, as corrections to the one at the cell centres. For every target
+    cell c, every (satellite, cell) pair q of it (cell_pair[cell_ptr[c]:cell_ptr[c + 1]], satellite row
+    s = pair_row[q]: a sample point or the centre sees s), every lit beam k of s (row_link[row_ptr[s]:row_ptr[s +
+    1]]; steered to (u0[k], v0[k]), angle tables beam[:, k], conducted power power[k], weight[k, f] in frame slot
+    f: lit x power share) near c (|dir_u[s, c] - u0[k]| width_u < lim and the same in v, float32 as
+    Snapshot.near_pairs: the main lobe and the first lim - 1 side lobes), and every slot f in which the beam is
+    lit and lights c with another beam (the bits of link_slots[k] & lit_slots[c], bit f % 64 of word f // 64, and
+    serve_index[c, f] != k):
+        acc[c, f, p] += weight[k, f] x (beam k at point p of c  -  centre_rows[k, c]),
+    the first term as point_pair_gains computes it. The other (beam, cell) pairs are taken at the centre (as
+    the centre model has them: no correction); those of no pair are 0 at the centre and at the points. Cell by
+    cell (its acc[c] stays in cache), the satellites and their beams in ascending order, in double precision
+    (acc [cell, slot, point or more], zeroed by the caller): the same sums whatever the process."""
+    n_p = scale.shape[1]  # sample points per cell
+    n_acc = acc.shape[2]  # n_p or more (padded to whole vectors: the extra entries get 0)
+    n_w = link_slots.shape[1]
+    delta = np.zeros(n_acc)
+    one = np.uint64(1)
+    shift = np.uint64(58)
+    for c in range(dir_u.shape[1]):
+        lit = False
+        for i in range(n_w):
+            if lit_slots[c, i] != 0:
+                lit = True
+        if not lit:
+            continue
+        for ii in range(cell_ptr[c], cell_ptr[c + 1]):
+            q = cell_pair[ii]
+            s = pair_row[q]
+            du, dv = dir_u[s, c], dir_v[s, c]
+            for jj in range(row_ptr[s], row_ptr[s + 1]):
+                k = row_link[jj]
+                if not (abs(du - u0[k]) * width_u < lim and abs(dv - v0[k]) * width_v < lim):
+                    continue
+                done = False
+                for i in range(n_w):
+                    m = link_slots[k, i] & lit_slots[c, i]
+                    while m != 0:
+                        low = m & (~m + one)
+                        m ^= low
+                        f = i * 64 + DE_BRUIJN_INDEX[(low * DE_BRUIJN_64) >> shift]
+                        if serve_index[c, f] == k:
+                            continue
+                        if not done:
+                            r0 = np.float64(centre_rows[k, c])
+                            for p in range(n_p):
+                                delta[p] = _steered_power(beam, k, tables, q, p, nx, ny) * np.float64(scale[q, p]) \
+                                    * power[k] - r0
+                            done = True
+                        w = np.float64(weight[k, f])
+                        for p in range(n_acc):
+                            acc[c, f, p] += w * delta[p]

@@ -28,8 +28,8 @@ from . import linktables
 if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
     from .config import Config
 
-__all__ = ["LINK_ABSTRACTIONS", "concave_surrogate", "link_spectral_efficiency", "lit_point_pairs", "lit_rx_rows",
-           "near_pairs", "spectral_efficiency", "step_table"]
+__all__ = ["LINK_ABSTRACTIONS", "concave_surrogate", "link_spectral_efficiency", "lit_rx_rows", "spectral_efficiency",
+           "step_table"]
 
 LINK_ABSTRACTIONS = ("nr_cqi_table1", "nr_cqi_table2", "dvbs2x", "attenuated_shannon", "shannon")
 
@@ -102,18 +102,3 @@ def lit_rx_rows(snap, links: np.ndarray) -> np.ndarray:
     return snap.rx_snr[links].toarray()
 
 
-def lit_point_pairs(snap, links: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """float32 [k, point] received SNR of link links[k] at the sample points of target cell cells[k]
-    (Snapshot.rx_point_pairs); a toy snapshot without point gains has its points at the centres."""
-    if hasattr(snap, "rx_point_pairs"):
-        return snap.rx_point_pairs(links, cells)
-    rows = lit_rx_rows(snap, np.asarray(links))
-    return np.repeat(rows[np.arange(len(links)), cells][:, None], snap.scene.n_points, axis=1)
-
-
-def near_pairs(snap, links: np.ndarray, sidelobes: int) -> tuple[np.ndarray, np.ndarray]:
-    """(k, cell): the target cells within the main lobe and ``sidelobes`` side lobes of the beam of links[k]
-    (Snapshot.near_pairs); none for a toy snapshot (its points are at the centres)."""
-    if hasattr(snap, "near_pairs"):
-        return snap.near_pairs(links, sidelobes)
-    return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)

@@ -26,10 +26,11 @@ from . import cells as cellmod
 from . import channel, geometry, seeds
 from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines
 from .constants import db_to_lin
-from .kernels import angle_tables, steered_gains
+from .kernels import angle_tables, point_angle_tables, point_pair_gains, steered_gains
 from .options import ConfigError
 
 FLOAT = np.float32  # gains, SNRs and angles are stored in float32 (7 significant digits suffice)
+DEMAND_FREE_CACHES = ("point_gains", "_csr", "gain_lin", "rx_snr")  # Snapshot's cached properties
 
 
 @dataclass(frozen=True)
@@ -262,9 +263,8 @@ class Snapshot:
     def rx_point_rows(self, links: np.ndarray, cells: np.ndarray | None = None) -> np.ndarray:
         """Dense float32 [len(links), len(cells), point]: received power over noise at every sample point of
         ``cells`` (default: every target cell) from each of ``links`` when lit (0 where the point does not see
-        its satellite): the interference at the UE positions, from the gains at the points (point_gains) and
-        the float32 Dirichlet factors (rx_rows computes the centres' in double precision, kernels.steered_gains:
-        the two agree to about 1e-5)."""
+        its satellite): the interference at the UE positions, from the gains at the points (point_gains), in
+        double precision as rx_rows computes the centres'."""
         links = np.asarray(links, dtype=np.int64)
         cells = np.arange(self.scene.n_cells) if cells is None else np.asarray(cells, dtype=np.int64)
         li = np.repeat(links, cells.size)
@@ -273,22 +273,11 @@ class Snapshot:
 
     def rx_point_pairs(self, links: np.ndarray, cells: np.ndarray) -> np.ndarray:
         """float32 [k, point]: received power over noise of link links[k] at the sample points of target cell
-        cells[k] when lit (pairs of equal-length arrays; 0 where a point does not see the satellite)."""
-        P = self.scene.n_points
-        pg = self.point_gains
+        cells[k] when lit (pairs of equal-length arrays; 0 where a point does not see the satellite), in double
+        precision from the point gains (point_rx)."""
         links = np.asarray(links, dtype=np.int64)
-        cols = np.asarray(cells, dtype=np.int64)[:, None] * P + np.arange(P)
-        rows = self.link_row[links][:, None]
-        arr = self.scene.service_array
-        half_k = np.float32(np.pi * arr.spacing_wl)
-        g = _dirichlet_inplace(np.subtract(pg.dir_u[rows, cols], self.link_u0[links][:, None], dtype=FLOAT),
-                               half_k, arr.nx)
-        g *= _dirichlet_inplace(np.subtract(pg.dir_v[rows, cols], self.link_v0[links][:, None], dtype=FLOAT),
-                                half_k, arr.ny)
-        g *= pg.elem_peak_lin[rows, cols]
-        g *= pg.rx_scale[rows, cols]
-        g *= self.link_power_w[links].astype(FLOAT)[:, None]
-        return g
+        return point_rx(self.point_gains, self.scene, self.link_row[links], cells, self.link_u0[links],
+                        self.link_v0[links], self.link_power_w[links])
 
     def near_pairs(self, links: np.ndarray, sidelobes: int) -> tuple[np.ndarray, np.ndarray]:
         """(k, cell) index pairs: target cell ``cell`` lies, seen from the satellite of links[k], within the main
@@ -328,8 +317,13 @@ class Snapshot:
         return self.rx_snr
 
     def with_demand(self, demand_bits: np.ndarray) -> "Snapshot":
-        """The same snapshot with the queued bits (queue plus arrivals) per target cell attached."""
-        return dataclasses.replace(self, demand_bits=np.asarray(demand_bits, dtype=float))
+        """The same snapshot with the queued bits (queue plus arrivals) per target cell attached, and the gains
+        already computed on demand (point_gains, gain_lin, rx_snr: they do not depend on the demand)."""
+        out = dataclasses.replace(self, demand_bits=np.asarray(demand_bits, dtype=float))
+        for name in DEMAND_FREE_CACHES:
+            if name in self.__dict__:
+                out.__dict__[name] = self.__dict__[name]
+        return out
 
 
 def n_asset_coverage(ssb_snr_lin: np.ndarray, threshold_db: float) -> np.ndarray:
@@ -455,27 +449,28 @@ def build_snapshot(scene: Scene, ephem, index: int, label: int | None = None) ->
     link_snr = power * peak_aim * pg_aim / scene.noise_w
 
     # SNR at the sample points of each target-cell link's own cell
-    pts = scene.point_pos_m[t_cell]  # [link, point, 3]
-    rs = r_m[t_row]
-    dvec = pts - rs[:, None, :]
-    dist = np.linalg.norm(dvec, axis=-1)
-    dhat = dvec / dist[..., None]
-    ax = axes[t_row]
-    pu, pv, pw = (np.einsum("lpk,lk->lp", dhat, ax[:, i, :]) for i in range(3))
-    g_pt = arr.gain_lin(pu, pv, pw, t_u0[:, None], t_v0[:, None])
-    sin_el = -np.einsum("lpk,lpk->lp", dhat, scene.point_up[t_cell])
-    el_pt = np.arcsin(np.clip(sin_el, -1, 1))
     r = cfg.radio
-    if r.interference_at == "points":  # the draws every beam sees at the points (point_gains): one field
-        sf_pt = point_shadow_fading_db(scene, label, rows.size, el_pt, t_row, t_cell)
+    if r.interference_at == "points":  # from the gains every beam has at the points (point_gains): one field
+        pgains = point_gains_from(scene, label, r_m, axes, el.astype(FLOAT), d.astype(FLOAT), vis)
+        point_snr = point_rx(pgains, scene, t_row, t_cell, t_u0.astype(FLOAT), t_v0.astype(FLOAT), power[:n_t])
     else:  # the serving link's own draws at its points (the interference is taken at the centres)
+        pgains = None
+        pts = scene.point_pos_m[t_cell]  # [link, point, 3]
+        rs = r_m[t_row]
+        dvec = pts - rs[:, None, :]
+        dist = np.linalg.norm(dvec, axis=-1)
+        dhat = dvec / dist[..., None]
+        ax = axes[t_row]
+        pu, pv, pw = (np.einsum("lpk,lk->lp", dhat, ax[:, i, :]) for i in range(3))
+        g_pt = arr.gain_lin(pu, pv, pw, t_u0[:, None], t_v0[:, None])
+        el_pt = np.arcsin(np.clip(-np.einsum("lpk,lpk->lp", dhat, scene.point_up[t_cell]), -1, 1))
         sf_pt = channel.shadow_fading_db(el_pt, r.environment, scene.carrier_hz,
                                          seeds.rng_for(cfg.study.seed, label, seeds.SHADOW_FADING_POINTS),
                                          r.shadow_fading)
-    point_snr = power[:n_t, None] * g_pt * path_gain_lin(scene, el_pt, dist, sf_pt) / scene.noise_w
+        point_snr = power[:n_t, None] * g_pt * path_gain_lin(scene, el_pt, dist, sf_pt) / scene.noise_w
 
     ssb = ssb_snr(scene, r_m, axes, u, v, w, pg)
-    return _read_only(Snapshot(
+    snap = _read_only(Snapshot(
         index=label, time_s=float(ephem.times_s[index]), scene=scene,
         sat_target=sets.target, sat_interf=rows, ring_missing=sets.ring_missing,
         elevation_rad=el.astype(FLOAT), slant_m=d.astype(FLOAT), azimuth_rad=sets.azimuth_rad.astype(FLOAT),
@@ -486,6 +481,9 @@ def build_snapshot(scene: Scene, ephem, index: int, label: int | None = None) ->
         dir_u=u.astype(FLOAT), dir_v=v.astype(FLOAT), elem_peak_lin=(elem * arr.n_elements).astype(FLOAT),
         rx_scale=(pg / scene.noise_w).astype(FLOAT), sat_pos_m=r_m, sat_axes=axes,
     ))
+    if pgains is not None:  # the cached property, filled (what Snapshot.point_gains would compute)
+        snap.__dict__["point_gains"] = pgains
+    return snap
 
 
 def point_shadow_fading_db(scene: Scene, label: int, n_rows: int, elevation_rad: np.ndarray, rows=None,
@@ -506,38 +504,89 @@ def point_shadow_fading_db(scene: Scene, label: int, n_rows: int, elevation_rad:
 
 @dataclass(frozen=True)
 class PointGains:
-    """The gain inputs toward every UE sample point of the target cells, [interfering satellite, cell * point]
-    float32 (Snapshot.point_gains): direction cosines in each satellite's array frame, the element's gain
-    times the number of elements, and path gain over noise (0 where the point sees the satellite below the
-    elevation mask)."""
+    """The gain inputs toward the UE sample points of the target cells (Snapshot.point_gains), kept for the
+    (interfering satellite, target cell) pairs in which the cell's centre or one of its sample points sees the
+    satellite above the elevation mask (the others give 0 at the centre and at every point), satellite by
+    satellite: per point of a pair, the angle tables of its direction cosines in the satellite's array frame
+    (kernels.point_angle_tables) and the element's gain times the number of elements times the path gain over
+    noise (0 where the point sees the satellite below the mask). Read-only."""
 
-    dir_u: np.ndarray
-    dir_v: np.ndarray
-    elem_peak_lin: np.ndarray
-    rx_scale: np.ndarray
-    visible: np.ndarray  # bool
+    pair_row: np.ndarray  # [pair] int64 interfering satellite row of each pair, ascending (then by cell)
+    pair_cell: np.ndarray  # [pair] int64 target cell of each pair
+    cell_ptr: np.ndarray  # [cell + 1] int64: the pairs of target cell c are cell_pair[cell_ptr[c]:cell_ptr[c + 1]]
+    cell_pair: np.ndarray  # [pair] int64 the pairs cell by cell (satellites ascending)
+    tables: np.ndarray  # [pair, 8, point] float64 angle tables of the points' (u, v) (kernels.point_angle_tables)
+    scale: np.ndarray  # [pair, point] float32 element gain x elements x path gain / noise
+
+    def pair_index(self, rows: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """int64 index of the pair (rows[k], cells[k]), -1 where it is not a pair."""
+        key = self.pair_row * 2**32 + self.pair_cell  # ascending
+        want = np.asarray(rows, dtype=np.int64) * 2**32 + np.asarray(cells, dtype=np.int64)
+        if key.size == 0:
+            return np.full(want.shape, -1, dtype=np.int64)
+        q = np.minimum(np.searchsorted(key, want), key.size - 1)
+        return np.where(key[q] == want, q, -1)
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self)))
+
+
+EARTH_RADIUS_MIN_M = 6_356_752.0  # WGS-84 polar radius: the smallest, so the largest turn of the local vertical
 
 
 def point_gains(snap: Snapshot) -> PointGains:
-    """PointGains of a snapshot, computed as build_snapshot computes a link's SNR at its own cell's points
-    (path gain with the point's own elevation and shadow fading, point_shadow_fading_db), for every
-    interfering satellite and every sample point."""
-    sc = snap.scene
-    pts = sc.point_pos_m.reshape(-1, 3)
-    ups = sc.point_up.reshape(-1, 3)
-    r_m, axes = snap.sat_pos_m, snap.sat_axes
+    """PointGains of a snapshot (point_gains_from its satellites and look angles)."""
+    return point_gains_from(snap.scene, snap.index, snap.sat_pos_m, snap.sat_axes, snap.elevation_rad, snap.slant_m,
+                            snap.visible)
+
+
+def point_gains_from(sc: Scene, label: int, r_m: np.ndarray, axes: np.ndarray, elevation_rad: np.ndarray,
+                     slant_m: np.ndarray, visible: np.ndarray) -> PointGains:
+    """PointGains of snapshot ``label`` from the interfering satellites' positions r_m and array axes, and their
+    [interf, cell] float32 elevation and slant range toward the cell centres and visibility: path gain with the
+    point's own elevation and shadow fading (point_shadow_fading_db), element gain and direction at every
+    sample point from which a satellite is above the elevation mask. Only the pairs whose centre elevation is
+    within a bound of the mask are looked at: a point d from its cell's centre sees a satellite at most
+    arcsin(d / slant) (the direction) + d / R (the local vertical) higher than the centre."""
     ni = r_m.shape[0]
-    u, v, w = direction_cosines(r_m, axes, pts)  # [interf, cell * point]
-    # range and elevation by inner products: |r - p|^2 = |r|^2 + |p|^2 - 2 r.p, sin(el) = up.(r - p) / |r - p|
-    dist = np.sqrt(np.maximum(np.einsum("sk,sk->s", r_m, r_m)[:, None] + np.einsum("pk,pk->p", pts, pts)[None, :]
-                              - 2.0 * (r_m @ pts.T), 0.0))
-    el = np.arcsin(np.clip((r_m @ ups.T - np.einsum("pk,pk->p", ups, pts)[None, :]) / dist, -1, 1))
+    off_m = np.linalg.norm(sc.point_pos_m - sc.cell_pos_m[:, None, :], axis=-1).max(axis=1)  # [cell]
+    bound = np.arcsin(np.clip(off_m / slant_m.astype(float), 0.0, 1.0)) + off_m / EARTH_RADIUS_MIN_M + 1e-6
+    s_c, c_c = np.nonzero(elevation_rad + bound >= sc.mask_rad)  # row-major: satellite by satellite; 1e-6: float32
+    dvec = sc.point_pos_m[c_c] - r_m[s_c][:, None, :]  # [candidate, point, 3]
+    dist = np.linalg.norm(dvec, axis=-1)
+    dhat = dvec / dist[..., None]
+    el = np.arcsin(np.clip(-np.einsum("qpk,qpk->qp", dhat, sc.point_up[c_c]), -1, 1))
     vis = el >= sc.mask_rad
-    sf = point_shadow_fading_db(sc, snap.index, ni, el)
+    keep = vis.any(axis=1) | visible[s_c, c_c]
+    s_idx, c_idx = s_c[keep], c_c[keep]
+    dist, dhat, el, vis = dist[keep], dhat[keep], el[keep], vis[keep]
+    u, v, w = (np.einsum("qpk,qk->qp", dhat, axes[s_idx, i, :]) for i in range(3))
+    sf = point_shadow_fading_db(sc, label, ni, el, rows=s_idx, cells=c_idx)
     pg = np.where(vis, path_gain_lin(sc, el, dist, sf), 0.0)
     arr = sc.service_array
-    elem = arr.element.gain_lin(u, v, w) * arr.n_elements
-    return PointGains(u.astype(FLOAT), v.astype(FLOAT), elem.astype(FLOAT), (pg / sc.noise_w).astype(FLOAT), vis)
+    scale = (arr.element.gain_lin(u, v, w) * arr.n_elements * pg / sc.noise_w).astype(FLOAT)
+    tables = point_angle_tables(u, v, float(np.pi * arr.spacing_wl), arr.nx, arr.ny)
+    cell_pair = np.argsort(c_idx, kind="stable")  # by cell, the satellites ascending
+    cell_ptr = np.searchsorted(c_idx[cell_pair], np.arange(sc.n_cells + 1))
+    out = PointGains(s_idx.astype(np.int64), c_idx.astype(np.int64), cell_ptr.astype(np.int64),
+                     cell_pair.astype(np.int64), tables, scale)
+    for f in dataclasses.fields(out):  # read-only, as in shared memory (the compiled loops take them so)
+        getattr(out, f.name).setflags(write=False)
+    return out
+
+
+def point_rx(pg: PointGains, scene: Scene, rows: np.ndarray, cells: np.ndarray, u0: np.ndarray, v0: np.ndarray,
+             power_w: np.ndarray) -> np.ndarray:
+    """float32 [k, point]: received power over noise at the sample points of target cell cells[k] from a beam of
+    satellite row rows[k] steered to (u0[k], v0[k]) with conducted power power_w[k] (kernels.point_pair_gains;
+    0 where a point does not see the satellite)."""
+    arr = scene.service_array
+    beam = angle_tables(u0, v0, float(np.pi * arr.spacing_wl), arr.nx, arr.ny)
+    out = np.empty((np.size(rows), scene.n_points), dtype=FLOAT)
+    point_pair_gains(beam, pg.pair_index(rows, cells), np.asarray(power_w, dtype=np.float64), pg.tables, pg.scale,
+                     arr.nx, arr.ny, out)
+    return out
 
 
 def _read_only(snap: Snapshot) -> Snapshot:
@@ -607,17 +656,3 @@ def _gain_csr(snap: Snapshot):
     rx = sp.csr_matrix((np.concatenate(rx_parts), indices, indptr), shape=(nl, nc))
     rx.indices, rx.indptr = gain.indices, gain.indptr  # one copy of the common structure
     return gain, rx
-
-
-def _dirichlet_inplace(a: np.ndarray, half_k: np.float32, n: int) -> np.ndarray:
-    """float32 Dirichlet power [sin(n b) / (n sin b)]^2 of b = half_k a, elementwise, overwriting a."""
-    a *= half_k
-    den = np.sin(a)
-    a *= np.float32(n)
-    num = np.sin(a, out=a)
-    den *= np.float32(n)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        np.divide(num, den, out=num)
-    num[np.abs(den) < np.float32(1e-6 * n)] = 1.0
-    np.multiply(num, num, out=num)
-    return num

@@ -1,7 +1,7 @@
 """Interference at the UE sample points (radio.interference_at = points, evaluate.frame_radio): equal to the
 centre model when every sample point is its cell's centre, equal to every beam taken at the points when every
-beam is near, the serving beam at its points equal to the snapshot's own point SNR, and the near-beam criterion
-against a brute force."""
+beam is near, the compiled loop against the numpy construction of the same sum, the point gains' pairs and the
+serving beam's point SNR against independent computations, and the near-beam criterion against a brute force."""
 
 import dataclasses
 from pathlib import Path
@@ -72,11 +72,89 @@ def test_every_beam_near_is_every_beam_at_the_points(small):
     assert F == radio.interference_lin.shape[0]
 
 
-def test_the_serving_beam_at_its_points_is_the_snapshots_point_snr(small):
-    _, scene, snap, _ = small
+def test_the_point_gains_give_the_serving_beams_point_snr_of_the_centre_model():
+    # the centre model computes a link's SNR at its own points on its own (antenna.PlanarArray.gain_lin, no
+    # elevation mask at the points); without shadow fading the two paths see the same channel
+    cfg = scenario(interference_at="centre", shadow_fading="none")
+    scene = snapshot.build_scene(cfg)
+    snap = snapshot.build_snapshot(scene, orbits.ephemeris_from_config(cfg, 1), 0)
     k = np.arange(snap.n_target_links)
     own = snap.rx_point_pairs(k, snap.link_cell[k])
-    np.testing.assert_allclose(own, snap.point_snr_lin, rtol=1e-5)
+    seen = own > 0  # points below the elevation mask see nothing under the point gains
+    assert seen.mean() > 0.99
+    np.testing.assert_allclose(own[seen], snap.point_snr_lin[seen], rtol=1e-5)
+
+
+def test_points_model_snapshot_takes_its_point_snr_from_the_point_gains(small):
+    _, _, snap, _ = small
+    k = np.arange(snap.n_target_links)
+    assert "point_gains" in snap.__dict__  # computed with the snapshot
+    assert np.array_equal(snap.rx_point_pairs(k, snap.link_cell[k]), snap.point_snr_lin)
+    again = snapshot.point_gains(snap)  # what the lazy property computes for a snapshot without them
+    for f in dataclasses.fields(again):
+        assert np.array_equal(getattr(again, f.name), getattr(snap.point_gains, f.name)), f.name
+    assert "point_gains" in snap.with_demand(np.zeros(snap.scene.n_cells)).__dict__
+
+
+def test_point_gains_pairs_are_every_pair_a_point_or_the_centre_sees(small):
+    # brute force: the elevation of every satellite at every sample point of every cell
+    _, scene, snap, _ = small
+    pg = snap.point_gains
+    pts = scene.point_pos_m  # [cell, point, 3]
+    d = pts[None] - snap.sat_pos_m[:, None, None, :]
+    sin_el = -np.einsum("scpk,cpk->scp", d, scene.point_up) / np.linalg.norm(d, axis=-1)
+    want = (np.arcsin(np.clip(sin_el, -1, 1)) >= scene.mask_rad).any(axis=2) | snap.visible
+    got = np.zeros_like(want)
+    got[pg.pair_row, pg.pair_cell] = True
+    assert np.array_equal(got, want) and want.sum() > 1000
+    q = pg.pair_index(pg.pair_row, pg.pair_cell)
+    assert np.array_equal(q, np.arange(pg.pair_row.size))
+    rows, cells = np.nonzero(~want)
+    assert np.all(pg.pair_index(rows[:100], cells[:100]) == -1)
+    assert np.array_equal(np.sort(pg.cell_pair), np.arange(pg.pair_row.size))
+    assert np.all(np.diff(pg.pair_cell[pg.cell_pair]) >= 0)
+
+
+def test_compiled_points_interference_against_the_numpy_construction(small):
+    # the reference: the centre sum of every lit beam, the near pairs (Snapshot.near_pairs) moved to the
+    # points by a sparse product, the serving beam at its points taken out
+    import scipy.sparse as sp
+
+    _, scene, snap, dec = small
+    radio = evaluate.frame_radio(snap, dec)
+    alpha = dec.alpha
+    F, nc, P = alpha.shape[0], scene.n_cells, scene.n_points
+    ever = np.flatnonzero(alpha.any(axis=0))
+    w = alpha[:, ever].astype(float)
+    rows = snap.rx_rows(ever).astype(float)
+    ref = np.repeat((w @ rows)[:, :, None], P, axis=2)
+    k, ci = snap.near_pairs(ever, scene.cfg.radio.point_interference_sidelobes)
+    delta = snap.rx_point_pairs(ever[k], ci).astype(float) - rows[k, ci][:, None]
+    move = sp.csr_matrix((delta.ravel(), (np.repeat(k, P), (ci[:, None] * P + np.arange(P)).ravel())),
+                         shape=(ever.size, nc * P))
+    ref.reshape(F, -1)[:] += (move.T @ w.T).T
+    f, c = np.nonzero(radio.serve_link >= 0)
+    want = np.maximum(ref[f, c] - snap.rx_point_pairs(radio.serve_link[f, c], c), 0.0)
+    assert f.size > 1000 and k.size > 10 * ever.size
+    np.testing.assert_allclose(radio.interference_lin[f, c], want, rtol=1e-4, atol=1e-5 * np.median(want))
+    assert np.all(radio.interference_lin[radio.serve_link < 0] == 0.0)
+
+
+def test_point_angle_tables_and_slot_bits():
+    from lmcsn_opt import kernels
+
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-1, 1, (500, 7)), rng.uniform(-1, 1, (500, 7))
+    for nx, ny in ((1, 2), (20, 20), (7, 33)):
+        got = kernels.point_angle_tables(x, y, np.pi / 2, nx, ny)
+        want = kernels.angle_tables(x.ravel(), y.ravel(), np.pi / 2, nx, ny).reshape(8, 500, 7).transpose(1, 0, 2)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+    for n_slots in (1, 50, 64, 65, 130):
+        lit = rng.random((9, n_slots)) < 0.3
+        bits = evaluate.slot_bits(lit)
+        assert bits.dtype == np.uint64 and bits.shape == (9, -(-n_slots // 64))
+        back = (bits[:, np.arange(n_slots) // 64] >> (np.arange(n_slots) % 64).astype(np.uint64)) & np.uint64(1)
+        assert np.array_equal(back.astype(bool), lit)
 
 
 def test_near_pairs_against_brute_force(small):
