@@ -81,6 +81,23 @@ def detection_probability(snr_lin, gain: float, pfa: float = PFA_REQUIRED) -> np
     return 1.0 - special.chndtr(-2.0 * np.log(pfa), 2, 2.0 * gain * np.asarray(snr_lin, dtype=float))
 
 
+DETECTION_GRID_DB = np.linspace(-60.0, 40.0, 10_001)  # detection_probability_db's table: 0.01 dB steps
+
+
+@functools.lru_cache(maxsize=None)
+def _detection_table(gain: float, pfa: float) -> np.ndarray:
+    out = detection_probability(10.0 ** (DETECTION_GRID_DB / 10.0), gain, pfa)
+    out.setflags(write=False)
+    return out
+
+
+def detection_probability_db(snr_db, gain: float, pfa: float = PFA_REQUIRED) -> np.ndarray:
+    """detection_probability at SNR ``snr_db`` (dB), interpolated linearly in a table of the closed form every
+    0.01 dB from -60 to 40 dB (within 1e-6 of it; the closed form's special function costs about 0.2 ms a call,
+    and a random access asks for it at every attempt); the table's ends outside it."""
+    return np.interp(snr_db, DETECTION_GRID_DB, _detection_table(float(gain), float(pfa)))
+
+
 @functools.lru_cache(maxsize=None)
 def detector_gain(required_snr_db: float, pd: float = PD_REQUIRED, pfa: float = PFA_REQUIRED) -> float:
     """The processing gain with which detection_probability is ``pd`` at ``required_snr_db`` (the detection
@@ -111,9 +128,7 @@ class Radio:
         out = np.ones(ue.size, dtype=bool)
         if self.snr_max_db is not None:
             snr_db = np.minimum(self.snr_max_db[ue], self.target_snr_db + (attempt - 1) * self.ramping_step_db)
-            # the UEs below full power share the few SNRs of the ramp: each distinct SNR evaluated once
-            level, which = np.unique(snr_db, return_inverse=True)
-            out &= rng.random(ue.size) < detection_probability(10.0 ** (level / 10.0), self.gain)[which]
+            out &= rng.random(ue.size) < detection_probability_db(snr_db, self.gain)
         if self.msg_ok is not None:
             out &= self.msg_ok[ue]
         return out

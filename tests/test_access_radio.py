@@ -38,6 +38,19 @@ def test_the_detector_meets_the_prach_requirement_at_its_snr(required_db):
     assert access.detection_probability(0.0, g) == pytest.approx(access.PFA_REQUIRED)
 
 
+def test_the_detection_table_is_the_closed_form():
+    # what a random access draws against (Radio.heard): the closed form interpolated every 0.01 dB
+    rng = np.random.default_rng(5)
+    for required_db in (-14.2, -11.7):
+        g = access.detector_gain(required_db)
+        snr_db = np.r_[rng.uniform(-60, 40, 20_000), access.DETECTION_GRID_DB[::97], required_db]
+        got = access.detection_probability_db(snr_db, g)
+        assert np.max(np.abs(got - access.detection_probability(10 ** (snr_db / 10), g))) < 2e-6
+        assert got[-1] == pytest.approx(0.99, abs=2e-6)
+    assert access.detection_probability_db(-80.0, g) == pytest.approx(access.detection_probability(1e-6, g), abs=1e-6)
+    assert access.detection_probability_db(60.0, g) == 1.0
+
+
 def test_power_ramping_raises_each_retransmissions_snr():
     # a target 6 dB under the requirement, 2 dB a step, full power far above: the fourth preamble meets it
     g = access.detector_gain(-11.7)
