@@ -146,11 +146,13 @@ def _interference_at_points(snap: Snapshot, alpha, power_share, serve, bf, best,
         pg = snap.point_gains
         arr = snap.scene.service_array
         u0, v0 = snap.link_u0[ever], snap.link_v0[ever]
+        half_k = float(np.pi * arr.spacing_wl)
         row = snap.link_row[ever].astype(np.int64)
         row_link = np.lexsort((np.arange(ever.size), row))  # the lit links satellite by satellite
         point_interference(np.searchsorted(row[row_link], np.arange(snap.sat_interf.size + 1)), row_link, u0, v0,
-                           angle_tables(u0, v0, float(np.pi * arr.spacing_wl), arr.nx, arr.ny),
-                           snap.link_power_w[ever].astype(np.float64), np.ascontiguousarray(w_all.T),
+                           np.ascontiguousarray(angle_tables(u0, v0, half_k, arr.nx, arr.ny).T),
+                           snap.link_power_w[ever].astype(np.float64),
+                           np.zeros((0, 0), FLOAT) if power_share is None else np.ascontiguousarray(w_all.T),
                            slot_bits(w_all.T != 0), slot_bits(serve.T >= 0),
                            np.where(serve.T >= 0, np.searchsorted(ever, serve.T), -1), snap.dir_u, snap.dir_v,
                            np.float32(arr.nx * arr.spacing_wl), np.float32(arr.ny * arr.spacing_wl),

@@ -626,14 +626,15 @@ def weighted_rows(weight, rows, out):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _steered_power(beam, k, tables, q, p, nx, ny):
-    """D_nx(a - a0_k) D_ny(b - b0_k) of beam k (angle_tables column k) toward point p of pair q (tables
-    [pair, 8, point], point_angle_tables), in double precision: steered_gains' operations for one entry."""
-    s = tables[q, 0, p] * beam[1, k] - tables[q, 1, p] * beam[0, k]  # sin(a - a0)
-    t = tables[q, 4, p] * beam[5, k] - tables[q, 5, p] * beam[4, k]  # sin(b - b0)
+    """D_nx(a - a0_k) D_ny(b - b0_k) of beam k (row k of ``beam`` [beam, 8]: its angle_tables column) toward
+    point p of pair q (tables [pair, 8, point], point_angle_tables), in double precision: steered_gains'
+    operations for one entry."""
+    s = tables[q, 0, p] * beam[k, 1] - tables[q, 1, p] * beam[k, 0]  # sin(a - a0)
+    t = tables[q, 4, p] * beam[k, 5] - tables[q, 5, p] * beam[k, 4]  # sin(b - b0)
     small_s = abs(s) < 1e-6
     small_t = abs(t) < 1e-6
-    num = ((1.0 if small_s else tables[q, 2, p] * beam[3, k] - tables[q, 3, p] * beam[2, k])
-           * (1.0 if small_t else tables[q, 6, p] * beam[7, k] - tables[q, 7, p] * beam[6, k]))
+    num = ((1.0 if small_s else tables[q, 2, p] * beam[k, 3] - tables[q, 3, p] * beam[k, 2])
+           * (1.0 if small_t else tables[q, 6, p] * beam[k, 7] - tables[q, 7, p] * beam[k, 6]))
     den = (1.0 if small_s else nx * s) * (1.0 if small_t else ny * t)
     r = num / den
     return r * r
@@ -642,10 +643,11 @@ def _steered_power(beam, k, tables, q, p, nx, ny):
 @compiled_once
 @njit(cache=True, nogil=True, error_model="numpy")
 def point_pair_gains(beam, pair, power, tables, scale, nx, ny, out):
-    """out[k, p] = received power over noise of beam k (angle_tables column k, conducted power power[k]) at
-    sample point p of its pair pair[k] (a (satellite, cell) pair of the snapshot's point gains, -1: not a pair,
-    0): D_nx D_ny x scale[q, p] (element gain x elements x path gain / noise) x power, in double precision,
-    stored in ``out`` [k, point] (float32). ``tables`` [pair, 8, point]: point_angle_tables. point_rx."""
+    """out[k, p] = received power over noise of beam k (beam [k, 8]: its angle_tables column; conducted power
+    power[k]) at sample point p of its pair pair[k] (a (satellite, cell) pair of the snapshot's point gains, -1:
+    not a pair, 0): D_nx D_ny x scale[q, p] (element gain x elements x path gain / noise) x power, in double
+    precision, stored in ``out`` [k, point] (float32). ``tables`` [pair, 8, point]: point_angle_tables.
+    snapshot.point_rx."""
     n_p = out.shape[1]
     for k in range(pair.size):
         q = pair[k]
@@ -671,9 +673,10 @@ def point_interference(row_ptr, row_link, u0, v0, beam, power, weight, link_slot
     """The interference at the UE sample points, as corrections to the one at the cell centres. For every target
     cell c, every (satellite, cell) pair q of it (cell_pair[cell_ptr[c]:cell_ptr[c + 1]], satellite row
     s = pair_row[q]: a sample point or the centre sees s), every lit beam k of s (row_link[row_ptr[s]:row_ptr[s +
-    1]]; steered to (u0[k], v0[k]), angle tables beam[:, k], conducted power power[k], weight[k, f] in frame slot
-    f: lit x power share) near c (|dir_u[s, c] - u0[k]| width_u < lim and the same in v, float32 as
-    Snapshot.near_pairs: the main lobe and the first lim - 1 side lobes), and every slot f in which the beam is
+    1]]; steered to (u0[k], v0[k]), angle tables beam[k] [beam, 8], conducted power power[k], weight[k, f] in
+    frame slot f: its power share; 1 where ``weight`` is empty) near c (|dir_u[s, c] - u0[k]| width_u < lim and
+    the same in v, float32 as Snapshot.near_pairs: the main lobe and the first lim - 1 side lobes), and every
+    slot f in which the beam is
     lit and lights c with another beam (the bits of link_slots[k] & lit_slots[c], bit f % 64 of word f // 64, and
     serve_index[c, f] != k):
         acc[c, f, p] += weight[k, f] x (beam k at point p of c  -  centre_rows[k, c]),
@@ -685,6 +688,7 @@ def point_interference(row_ptr, row_link, u0, v0, beam, power, weight, link_slot
     n_acc = acc.shape[2]  # n_p or more (padded to whole vectors: the extra entries get 0)
     n_w = link_slots.shape[1]
     delta = np.zeros(n_acc)
+    shared = weight.shape[0] > 0
     one = np.uint64(1)
     shift = np.uint64(58)
     for c in range(dir_u.shape[1]):
@@ -717,6 +721,10 @@ def point_interference(row_ptr, row_link, u0, v0, beam, power, weight, link_slot
                                 delta[p] = _steered_power(beam, k, tables, q, p, nx, ny) * np.float64(scale[q, p]) \
                                     * power[k] - r0
                             done = True
-                        w = np.float64(weight[k, f])
-                        for p in range(n_acc):
-                            acc[c, f, p] += w * delta[p]
+                        if shared:
+                            w = np.float64(weight[k, f])
+                            for p in range(n_acc):
+                                acc[c, f, p] += w * delta[p]
+                        else:
+                            for p in range(n_acc):
+                                acc[c, f, p] += delta[p]

@@ -582,7 +582,7 @@ def point_rx(pg: PointGains, scene: Scene, rows: np.ndarray, cells: np.ndarray, 
     satellite row rows[k] steered to (u0[k], v0[k]) with conducted power power_w[k] (kernels.point_pair_gains;
     0 where a point does not see the satellite)."""
     arr = scene.service_array
-    beam = angle_tables(u0, v0, float(np.pi * arr.spacing_wl), arr.nx, arr.ny)
+    beam = np.ascontiguousarray(angle_tables(u0, v0, float(np.pi * arr.spacing_wl), arr.nx, arr.ny).T)
     out = np.empty((np.size(rows), scene.n_points), dtype=FLOAT)
     point_pair_gains(beam, pg.pair_index(rows, cells), np.asarray(power_w, dtype=np.float64), pg.tables, pg.scale,
                      arr.nx, arr.ny, out)
