@@ -100,6 +100,7 @@ SIGNATURES = {
     "steered_gains": "f2 f2 i i s1 s1 f1 i1 s2 s2",
     "weighted_rows": "s2 s2 s2",
     "point_interference": "i1 i1 s1 s1 f2 f1 s2 u2 u2 i2 s2r s2r s s s i1r i1r i1r f3r s2r s2 i i f3",
+    "multiple_angles": "f2 f2 i f3 i",
 }
 
 
@@ -640,24 +641,6 @@ def _steered_power(beam, k, tables, q, p, nx, ny):
     return r * r
 
 
-@compiled_once
-@njit(cache=True, nogil=True, error_model="numpy")
-def point_pair_gains(beam, pair, power, tables, scale, nx, ny, out):
-    """out[k, p] = received power over noise of beam k (beam [k, 8]: its angle_tables column; conducted power
-    power[k]) at sample point p of its pair pair[k] (a (satellite, cell) pair of the snapshot's point gains, -1:
-    not a pair, 0): D_nx D_ny x scale[q, p] (element gain x elements x path gain / noise) x power, in double
-    precision, stored in ``out`` [k, point] (float32). ``tables`` [pair, 8, point]: point_angle_tables.
-    snapshot.point_rx."""
-    n_p = out.shape[1]
-    for k in range(pair.size):
-        q = pair[k]
-        for p in range(n_p):
-            if q < 0:
-                out[k, p] = 0.0
-            else:
-                out[k, p] = _steered_power(beam, k, tables, q, p, nx, ny) * np.float64(scale[q, p]) * power[k]
-
-
 # the index of a uint64's lowest set bit by one multiply: bit i times this de Bruijn sequence has i's own top 6 bits
 DE_BRUIJN_64 = np.uint64(0x03F79D71B4CB0A89)
 DE_BRUIJN_INDEX = np.empty(64, dtype=np.int64)
@@ -676,14 +659,14 @@ def point_interference(row_ptr, row_link, u0, v0, beam, power, weight, link_slot
     1]]; steered to (u0[k], v0[k]), angle tables beam[k] [beam, 8], conducted power power[k], weight[k, f] in
     frame slot f: its power share; 1 where ``weight`` is empty) near c (|dir_u[s, c] - u0[k]| width_u < lim and
     the same in v, float32 as Snapshot.near_pairs: the main lobe and the first lim - 1 side lobes), and every
-    slot f in which the beam is
-    lit and lights c with another beam (the bits of link_slots[k] & lit_slots[c], bit f % 64 of word f // 64, and
-    serve_index[c, f] != k):
+    slot f in which the beam is lit and lights c with another beam (the bits of link_slots[k] & lit_slots[c], bit
+    f % 64 of word f // 64, and serve_index[c, f] != k):
         acc[c, f, p] += weight[k, f] x (beam k at point p of c  -  centre_rows[k, c]),
-    the first term as point_pair_gains computes it. The other (beam, cell) pairs are taken at the centre (as
-    the centre model has them: no correction); those of no pair are 0 at the centre and at the points. Cell by
-    cell (its acc[c] stays in cache), the satellites and their beams in ascending order, in double precision
-    (acc [cell, slot, point or more], zeroed by the caller): the same sums whatever the process."""
+    the first term by _steered_power (snapshot.point_rx computes the same in numpy). The other (beam, cell)
+    pairs are taken at the centre (as the centre model has them: no correction); those of no pair are 0 at the
+    centre and at the points. Cell by cell (its acc[c] stays in cache), the satellites and their beams in
+    ascending order, in double precision (acc [cell, slot, point or more], zeroed by the caller): the same sums
+    whatever the process."""
     n_p = scale.shape[1]  # sample points per cell
     n_acc = acc.shape[2]  # n_p or more (padded to whole vectors: the extra entries get 0)
     n_w = link_slots.shape[1]

@@ -26,7 +26,7 @@ from . import cells as cellmod
 from . import channel, geometry, seeds
 from .antenna import PlanarArray, array_from_config, body_axes, direction_cosines
 from .constants import db_to_lin
-from .kernels import angle_tables, point_angle_tables, point_pair_gains, steered_gains
+from .kernels import angle_tables, point_angle_tables, steered_gains
 from .options import ConfigError
 
 FLOAT = np.float32  # gains, SNRs and angles are stored in float32 (7 significant digits suffice)
@@ -579,14 +579,23 @@ def point_gains_from(sc: Scene, label: int, r_m: np.ndarray, axes: np.ndarray, e
 def point_rx(pg: PointGains, scene: Scene, rows: np.ndarray, cells: np.ndarray, u0: np.ndarray, v0: np.ndarray,
              power_w: np.ndarray) -> np.ndarray:
     """float32 [k, point]: received power over noise at the sample points of target cell cells[k] from a beam of
-    satellite row rows[k] steered to (u0[k], v0[k]) with conducted power power_w[k] (kernels.point_pair_gains;
-    0 where a point does not see the satellite)."""
+    satellite row rows[k] steered to (u0[k], v0[k]) with conducted power power_w[k] (0 where a point does not
+    see the satellite): the two Dirichlet factors by the angle-difference identity from the point gains' tables
+    and the beam's (as kernels.steered_gains and kernels.point_interference compute them), times the points'
+    scale and the power, in double precision (numpy: for a few pairs, the serving links and the tests)."""
     arr = scene.service_array
-    beam = np.ascontiguousarray(angle_tables(u0, v0, float(np.pi * arr.spacing_wl), arr.nx, arr.ny).T)
-    out = np.empty((np.size(rows), scene.n_points), dtype=FLOAT)
-    point_pair_gains(beam, pg.pair_index(rows, cells), np.asarray(power_w, dtype=np.float64), pg.tables, pg.scale,
-                     arr.nx, arr.ny, out)
-    return out
+    beam = angle_tables(u0, v0, float(np.pi * arr.spacing_wl), arr.nx, arr.ny)[:, :, None]  # [8, k, 1]
+    q = pg.pair_index(rows, cells)
+    t = np.moveaxis(pg.tables[np.maximum(q, 0)], 1, 0)  # [8, k, point]
+    out = np.ones(t.shape[1:])
+    for c, n in ((0, arr.nx), (4, arr.ny)):
+        d = t[c] * beam[c + 1] - t[c + 1] * beam[c]  # sin(a - a0)
+        small = np.abs(d) < 1e-6
+        num = t[c + 2] * beam[c + 3] - t[c + 3] * beam[c + 2]  # sin(n (a - a0))
+        out *= np.where(small, 1.0, num / (n * np.where(small, 1.0, d))) ** 2
+    out *= pg.scale[np.maximum(q, 0)] * np.asarray(power_w, dtype=np.float64)[:, None]
+    out[q < 0] = 0.0
+    return out.astype(FLOAT)
 
 
 def _read_only(snap: Snapshot) -> Snapshot:
