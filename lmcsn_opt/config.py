@@ -124,16 +124,17 @@ class RadioSection:
                             choices=("dense_urban", "urban", "suburban_rural"))
     shadow_margin_db: float = option(3.0, "Shadowing margin of the analytical link budget (TR 38.821 Table 6.1.3.3-1).",
                                    "dB", lo=0.0, hi=30.0)
-    link_abstraction: str = option("attenuated_shannon", "Link abstraction (spectral efficiency from SINR): NR link"
+    link_abstraction: str = option("nr_cqi_table1", "Link abstraction (spectral efficiency from SINR): NR link"
                                  " adaptation on TS 38.214 CQI table 1 (Table 5.2.2.1-2, up to 64QAM) or table 2"
                                  " (5.2.2.1-3, 256QAM) at the SINR switching points of 10 % BLER; the DVB-S2X MODCODs"
                                  " (EN 302 307-2 Table 20a, ideal Es/N0); the attenuated Shannon of TR 36.942 Annex"
-                                 " A.2; or Shannon (docs/MODEL.md, Link abstraction).",
+                                 " A.2; or Shannon. Default: NR CQI table 1, as 3GPP's NR system-level evaluations"
+                                 " map SINR to throughput (docs/MODEL.md, Link abstraction).",
                                  choices=("nr_cqi_table1", "nr_cqi_table2", "dvbs2x", "attenuated_shannon", "shannon"))
-    overhead_fraction: float = option(0.0, "Share of the channel lost to overheads, applied once to every rate. NR"
+    overhead_fraction: float = option(0.174, "Share of the channel lost to overheads, applied once to every rate. NR"
                                     " in 30 MHz loses 0.174 = 1 - (1 - 0.14)(1 - 0.04): reference signals and"
                                     " control (TS 38.306 OH for FR1 DL) and the guard band (160 PRB of 180 kHz in 30"
-                                    " MHz, TS 38.101-1 Table 5.3.2-1); docs/MODEL.md.", lo=0.0, hi=0.9)
+                                    " MHz, TS 38.101-1 Table 5.3.2-1), the default; docs/MODEL.md.", lo=0.0, hi=0.9)
     shannon_alpha: float = option(0.6, "Attenuation factor alpha of attenuated_shannon (TR 36.942 Table A.2.1.1-1:"
                                 " 0.6 DL).", lo=0.0, lo_open=True, hi=1.0)
     sinr_min_db: float = option(-10.0, "SINR below which attenuated_shannon gives zero (Table A.2.1.1-1: -10 dB).",
@@ -144,9 +145,10 @@ class RadioSection:
     dvbs2x_rolloff: float = option(0.05, "Roll-off of the dvbs2x abstraction: bits per symbol over (1 + roll-off)"
                                  " per Hz (EN 302 307-2: 0.05, 0.10 or 0.15 besides DVB-S2's 0.20-0.35).", lo=0.0,
                                  hi=1.0)
-    interference_at: str = option("centre", "Where the evaluator takes the interference of a UE: at its sample"
-                                " point (every lit beam's gain toward the point, as for the serving beam) or at"
-                                " its cell's centre (faster; docs/MODEL.md, Interference at the UE).",
+    interference_at: str = option("points", "Where the evaluator takes the interference of a UE: at its sample"
+                                " point (every lit beam's gain toward the point, as for the serving beam; the"
+                                " default) or at its cell's centre (faster: the reference study's main job about"
+                                " 20 % less; docs/MODEL.md, Interference at the UE).",
                                 choices=("points", "centre"))
     point_interference_sidelobes: int = option(2, "Under interference_at = points, a lit beam is taken at a cell's"
                                              " sample points when the cell lies within its main lobe or its first"
@@ -254,14 +256,14 @@ class AccessSection:
     attachment: str = option("rsrp", "UE attachment rule.", choices=("rsrp",))
     backoff_ms: float = option(20.0, "Maximum random backoff after a failed attempt (uniform in [0, this]; TS 38.321"
                              " Table 7.2-1 backoff indicator 2 = 20 ms).", "ms", lo=0.0, hi=10000.0)
-    preamble_detection: str = option("always", "Whether the satellite detects a preamble: always, or with the"
+    preamble_detection: str = option("snr", "Whether the satellite detects a preamble: always, or with the"
                                    " probability of a non-coherent detector at the preamble's received SNR, its"
                                    " gain set so that it detects 99 % at detection_snr_db with 0.1 % false alarms"
                                    " (TS 38.104 / 38.181 PRACH requirements; docs/MODEL.md).",
                                    choices=("always", "snr"))
     detection_snr_db: float = option(-11.7, "Preamble SNR at which 99 % are detected (TS 38.181 Table 8.4.1.5-1:"
                                    " format 0, 1 receive antenna, AWGN, -11.7 dB).", "dB", lo=-40.0, hi=20.0)
-    message_decoding: str = option("always", "Whether Msg2 and Msg4 decode: always, or when the UE's downlink"
+    message_decoding: str = option("sinr", "Whether Msg2 and Msg4 decode: always, or when the UE's downlink"
                                  " SSB-SINR reaches msg_sinr_min_db (their QPSK at the lowest code rate).",
                                  choices=("always", "sinr"))
     msg_sinr_min_db: float = option(-6.936, "Downlink SINR below which Msg2 (RAR) and Msg4 are lost: the 10 % BLER"

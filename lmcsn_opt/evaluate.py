@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .inbeam import PF_AVG_FLOOR_BPS, pf_schedule, pf_shares, share_schedule
-from .kernels import angle_tables, point_interference, weighted_rows
+from .kernels import angle_tables, pf_equilibrium, point_interference, weighted_rows
 from .linkrate import lit_rx_rows, spectral_efficiency
 
 if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
@@ -228,26 +228,27 @@ def ue_slot_rates(snap: Snapshot, decision, radio: FrameRadio, cell: np.ndarray,
 
 def full_buffer(snap: Snapshot, decision, radio: FrameRadio, ues) -> FullBuffer:
     """Full-buffer throughput of a decision without a slot loop: with every UE backlogged and rates that
-    repeat with the frame, proportional fair converges to equal time shares (Kelly 1997; the PF
-    optimum sum_i log R_i over time shares with static rates), so in each frame slot a lit cell's time
-    is split equally among its UEs with a non-zero rate there. UEs at one sample point of a cell have
-    the same rates, so the computation runs over (cell, point) groups weighted by their UE counts:
-    R(c, p) = (1/F) sum_f r_f(c, p) / N_f(c), N_f(c) = UEs of c with r_f > 0.
-    tests/test_round_robin.py checks it against the explicit PF slot loop (within 1 %)."""
+    repeat with the frame, proportional fair converges to the time shares that maximise sum_i log R_i (Kelly
+    1997), computed per cell over its (cell, sample point) groups, whose UEs share their rates
+    (kernels.pf_equilibrium). Where a UE's rate varies from slot to slot unlike its neighbours' (the
+    interference at its point, the steps of a link-abstraction table), PF gives each UE more of the slots
+    that favour it than equal time shares would: 3 % more capacity on the reference study under NR CQI table 1
+    with the interference at the points. tests/test_round_robin.py and `lmcsn validate` check it against the
+    explicit PF slot loop (within 1 %)."""
     nc, P = snap.scene.n_cells, snap.scene.n_points
     cnt = np.bincount(ues.cell * P + ues.point, minlength=nc * P).reshape(nc, P).astype(float)
     F = radio.serve_link.shape[0]
-    rate = np.zeros((nc, P))
+    rate = np.zeros((nc, P, F))
     pts = np.arange(P)
     for f in range(F):
         c = np.flatnonzero(radio.serve_link[f] >= 0)
-        if c.size == 0:
-            continue
-        r = slot_rates(snap, decision, radio, f, np.repeat(c, P), np.tile(pts, c.size)).reshape(c.size, P)
-        n = (cnt[c] * (r > 0)).sum(axis=1)
-        rate[c] += np.where(n[:, None] > 0, r / np.maximum(n, 1.0)[:, None], 0.0)
-    rate /= F
-    return FullBuffer((cnt * rate).sum(axis=1), rate, cnt.astype(np.int32))
+        if c.size:
+            rate[c, :, f] = slot_rates(snap, decision, radio, f, np.repeat(c, P), np.tile(pts, c.size)).reshape(c.size,
+                                                                                                                P)
+    total = np.empty((nc, P))
+    pf_equilibrium(rate, cnt, total)  # [cell, point] sum over the frame's slots of the group's rate
+    user = np.where(cnt > 0, total / np.maximum(cnt, 1.0), 0.0) / F
+    return FullBuffer(total.sum(axis=1) / F, user, cnt.astype(np.int32))
 
 
 def window_slots(cfg: Config, F: int, serve_link: np.ndarray, active_cells: np.ndarray) -> int:
@@ -336,7 +337,7 @@ def _result(snap: Snapshot, radio, ues, required_bits, served, active_s, avg, fb
 
 def explicit_full_buffer(snap: Snapshot, decision, ues, n_slots: int) -> np.ndarray:
     """[cell] full-buffer throughput (bit/s) from the explicit PF slot loop over n_slots slots, every UE
-    backlogged: the reference that full_buffer's equal-time-share shortcut is held against."""
+    backlogged: the reference that full_buffer's PF equilibrium is held against."""
     cfg = snap.scene.cfg
     radio = frame_radio(snap, decision)
     F = radio.serve_link.shape[0]
@@ -347,8 +348,8 @@ def explicit_full_buffer(snap: Snapshot, decision, ues, n_slots: int) -> np.ndar
 
 
 def full_buffer_check(snap: Snapshot, decision, ues, cells: np.ndarray, n_frames: int = 200):
-    """full_buffer's shortcut and the explicit PF slot loop (n_frames frames) on the UEs of ``cells``
-    (cells do not interact in PF, so a sample of cells suffices): ([cell] shortcut, [cell] explicit), bit/s."""
+    """full_buffer's PF equilibrium and the explicit PF slot loop (n_frames frames) on the UEs of ``cells``
+    (cells do not interact in PF, so a sample of cells suffices): ([cell] equilibrium, [cell] explicit), bit/s."""
     sub = ues.subset(np.isin(ues.cell, cells))
     fb = full_buffer(snap, decision, frame_radio(snap, decision), sub)
     explicit = explicit_full_buffer(snap, decision, sub, n_frames * decision.alpha.shape[0])

@@ -101,6 +101,7 @@ SIGNATURES = {
     "weighted_rows": "s2 s2 s2",
     "point_interference": "i1 i1 s1 s1 f2 f1 s2 u2 u2 i2 s2r s2r s s s i1r i1r i1r f3r s2r s2 i i f3",
     "multiple_angles": "f2 f2 i f3 i",
+    "pf_equilibrium": "f3 f2 f2",
 }
 
 
@@ -711,3 +712,77 @@ def point_interference(row_ptr, row_link, u0, v0, beam, power, weight, link_slot
                         else:
                             for p in range(n_acc):
                                 acc[c, f, p] += delta[p]
+
+
+# pf_equilibrium stops when no group's rate moves by more than PF_EQUILIBRIUM_TOL (relative) in a round: the
+# capacity within 3e-6 of the converged one and 99 % of the groups within 3e-4 on a paper frame, at 65 ms
+PF_EQUILIBRIUM_TOL = 1e-6
+PF_EQUILIBRIUM_MAX_ROUNDS = 500
+
+
+@compiled_once
+@njit(cache=True, nogil=True)
+def pf_equilibrium(rate, count, out):
+    """The long-run rates of proportional fair with every UE backlogged and rates that repeat with the frame:
+    per cell, the time shares x[g, f] of its (sample point) groups g in frame slot f maximising
+    sum_g count[g] log(sum_f x[g, f] rate[g, f]) with sum_g x[g, f] <= 1 (Kelly 1997: PF's optimum; the
+    Eisenberg-Gale program of a linear Fisher market, the groups buying slot time with budgets count[g]).
+    Solved by proportional response (Wu and Zhang, STOC 2007; Zhang, ICALP 2009): bids b[g, f], slot prices
+    p[f] = sum_g b[g, f], shares x = b / p, new bids b[g, f] = count[g] x[g, f] rate[g, f] / u[g] with
+    u[g] = sum_f x[g, f] rate[g, f], from equal time shares among the UEs with a non-zero rate, until no u
+    moves by more than PF_EQUILIBRIUM_TOL (relative) or PF_EQUILIBRIUM_MAX_ROUNDS rounds; over the slots in
+    which some group of the cell has a rate. rate [cell, group, slot] (bit/s; 0 where the group gets nothing or
+    the cell is dark), count [cell, group] UEs; out[cell, group] = u: the group's total rate summed over the
+    frame's slots (bit/s x slots)."""
+    n_c, n_g, n_f = rate.shape
+    r = np.zeros((n_g, n_f))
+    x = np.zeros((n_g, n_f))
+    u = np.zeros(n_g)
+    for c in range(n_c):
+        # the cell's slots with a rate, its groups with UEs: r[:n, :m]
+        m = 0
+        for f in range(n_f):
+            any_on = False
+            for g in range(n_g):
+                if rate[c, g, f] > 0.0 and count[c, g] > 0.0:
+                    any_on = True
+            if any_on:
+                for g in range(n_g):
+                    r[g, m] = rate[c, g, f] if count[c, g] > 0.0 else 0.0
+                m += 1
+        for g in range(n_g):
+            out[c, g] = 0.0
+        if m == 0:
+            continue
+        for f in range(m):  # equal time shares among the UEs with a rate
+            n_on = 0.0
+            for g in range(n_g):
+                if r[g, f] > 0.0:
+                    n_on += count[c, g]
+            for g in range(n_g):
+                x[g, f] = count[c, g] / n_on if r[g, f] > 0.0 else 0.0
+        for g in range(n_g):
+            u[g] = 0.0
+            for f in range(m):
+                u[g] += x[g, f] * r[g, f]
+        for _ in range(PF_EQUILIBRIUM_MAX_ROUNDS):
+            for f in range(m):  # the bids and, normalised by the slot's price, the new shares
+                price = 0.0
+                for g in range(n_g):
+                    b = count[c, g] * x[g, f] * r[g, f] / u[g] if u[g] > 0.0 else 0.0
+                    x[g, f] = b
+                    price += b
+                for g in range(n_g):
+                    x[g, f] = x[g, f] / price if price > 0.0 else 0.0
+            moved = 0.0
+            for g in range(n_g):
+                new = 0.0
+                for f in range(m):
+                    new += x[g, f] * r[g, f]
+                if u[g] > 0.0:
+                    moved = max(moved, abs(new - u[g]) / u[g])
+                u[g] = new
+            if moved <= PF_EQUILIBRIUM_TOL:
+                break
+        for g in range(n_g):
+            out[c, g] = u[g]

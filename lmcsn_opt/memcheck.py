@@ -79,6 +79,13 @@ B_IC_LIVE = 73  # [interf, cell] alive through build_snapshot: el, slant, azimut
 B_IC_PEAK = 170  # ... plus the SSB gain's temporaries (two Dirichlet factors, element pattern, f64)
 B_IC_KEPT = 37  # the snapshot's own [interf, cell] arrays: 9 float32 and one bool
 B_POINT = 170  # sample-point SNR of the target links: [link, point, 3] positions, vectors, gains (f64)
+B_PG_KEPT = 68  # radio.interference_at = points: per (pair, point) the angle tables (8 f64) and scale (f32)
+B_PG_PAIR = 24  # ... per (satellite, cell) pair its row, cell and order (int64)
+B_PG_BUILD = 650  # snapshot.point_gains_from per (pair, point): vectors, ranges, angles, gains (f64; 210 bytes
+#                   traced at once, measured 650 as the process's high-water mark on the sats case)
+B_PG_FIELD = 8  # ... the shadow-fading field drawn whole [interf, cell, point] (f64)
+B_PT_INTERF = 104  # evaluate._interference_at_points per (slot, cell, point): corrections (f64, padded to 8),
+#                    the sum and its float32 copy
 B_LINK_KEPT = 40  # per link: row, cell, u0, v0, power, SNR
 B_UE_KEPT = 32  # traffic.Ues: cell, point (int64), lat, lon (f64)
 B_UE_DROP = 56  # drop_ues: three uniform draws, lat, lon, point while they are filled
@@ -368,13 +375,21 @@ def snapshot_terms(cfg: Config, k: Counts) -> list[Term]:
          Term(*K["points"], B_POINT * k.n_target_links * k.n_points, "sample-point SNRs [target link, point]")],
         [Term(*K["cells"], B_IC_PEAK * ic, "[interfering sat, cell] arrays and SSB gains")],
     ]
+    if cfg.radio.interference_at == "points":  # the point gains, with the snapshot's [interf, cell] arrays alive
+        pairs = k.visible_per_cell * k.n_cells
+        phases.append([Term(*K["cells"], B_IC_LIVE * ic, "[interfering sat, cell] arrays"),
+                       Term(*K["sats"], B_PG_BUILD * pairs * k.n_points + B_PG_FIELD * ic * k.n_points,
+                            "point gains [visible satellite, cell, point]")])
     return max(phases, key=lambda p: sum(t.bytes for t in p))
 
 
-def snapshot_kept(k: Counts) -> float:
-    """Bytes of a built snapshot (what the producer copies into a shared-memory slot)."""
+def snapshot_kept(k: Counts, points: bool = False) -> float:
+    """Bytes of a built snapshot (what the producer copies into a shared-memory slot); with ``points``
+    (radio.interference_at = points) its gains toward the sample points."""
+    pairs = k.visible_per_cell * k.n_cells
     return (B_IC_KEPT * k.n_interf * k.n_cells + B_LINK_KEPT * (k.n_target_links + k.n_margin_links)
-            + 4 * k.n_target_links * k.n_points + 100 * k.n_interf + 8 * k.n_cells)
+            + 4 * k.n_target_links * k.n_points + 100 * k.n_interf + 8 * k.n_cells
+            + (pairs * (B_PG_KEPT * k.n_points + B_PG_PAIR) if points else 0.0))
 
 
 @dataclass(frozen=True)
@@ -420,6 +435,8 @@ def chain_terms(cfg: Config, k: Counts, up: list, cp: list) -> ChainTerms:
         s = [Term(*K["cells"], B_ROWS * lit * k.n_cells + 16 * lit * k.n_cells / max(k.n_interf, 1.0)
                   + 4 * F * (lit + k.n_cells) + F * (k.n_target_links + k.n_margin_links), "lit rows [link, cell]"),
              Term(*K["points"], B_GROUP_RATE * F * k.n_cells * k.n_points, "group rates [slot, cell x point]"),
+             Term(*K["points"], (B_PT_INTERF if cfg.radio.interference_at == "points" else 0) * F * k.n_cells
+                  * k.n_points, "interference at the points [slot, cell, point]"),
              Term(*K["ues"], (B_UE_UP_STEP + B_UE_UP_ACTIVE * k.active_share) * k.n_ues, "PF scheduler"),
              Term(*K["arrivals"], B_CHUNK_STEP * chunks, "queue update")]
         entry = registry()[name]
@@ -488,7 +505,9 @@ def estimate_study(study, names: list, schemes: list, workers: int = 1, n_snapsh
     builds = {}
     for g in groups:
         k0, K0 = cnt[g[0]], keys[g[0]]
-        builds[g[0]] = (snapshot_terms(cfgs[g[0]], k0), Term(*K0["cells"], snapshot_kept(k0), "the snapshot"))
+        builds[g[0]] = (snapshot_terms(cfgs[g[0]], k0),
+                        Term(*K0["cells"], snapshot_kept(k0, cfgs[g[0]].radio.interference_at == "points"),
+                             "the snapshot"))
     per_snapshot = max(_sum(b[0]) for b in builds.values())
     group_of = {s: g[0] for g in groups for s in g}
 

@@ -529,6 +529,7 @@ class PointGains:
 
     @property
     def nbytes(self) -> int:
+        """Bytes of the arrays."""
         return int(sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self)))
 
 

@@ -7,7 +7,7 @@ The checks (docs/VALIDATION.md has the table, the sources and how each is regene
 - the source's reading of service availability: mean lit share = target satellites x B / cells;
 - area traffic capacity and spectral efficiency (ITU-R M.2410 sections 4.5-4.6): no published value
   (an independent reference is held out), so the checks are the identity C_area = rho W SE_avg and the
-  full-buffer shortcut against the explicit PF slot loop (1 %);
+  full-buffer PF equilibrium against the explicit PF slot loop (1 %);
 - TR 38.811 / TR 38.821 closed forms: slant range at 30 deg from 600 km, 1075.1 km (eq. 6.6-3); FSPL at
   2 GHz over it, 159.1 dB (Table 6.1.3.3-1); the 20 x 20 half-wavelength array's peak gain and its
   half-power beamwidth 0.886 lambda / (N d) (Hansen, Phased Array Antennas, section 2.2);
@@ -148,12 +148,12 @@ def reference_checks(n_snapshots: int, study: str | Path = PAPER, quiet: bool = 
                      _fmt(us["p5"], 4), "-", "ITU-R M.2410 sec. 4.4", run_cmd, None))
     out.append(Check("C_area = rho x W x SE_avg, every snapshot", "identity", f"max relative deviation {ident:.1e}",
                      "1e-9", "ITU-R M.2410 sec. 4.6", cmd, ident <= 1e-9))
-    # the full-buffer shortcut against the explicit PF slot loop on 40 cells of the first snapshot
+    # the full-buffer PF equilibrium against the explicit PF slot loop on 40 cells of the first snapshot
     snap = snapshot.build_snapshot(scene, eph, 0)
     dec, _ = scheme.make("round_robin", cfg).decide(snap, None)
     short, explicit = evaluate.full_buffer_check(snap, dec, res.ues, np.arange(0, scene.n_cells, 59)[:40])
     rel = abs(explicit.sum() / short.sum() - 1)
-    out.append(Check("full-buffer capacity: equal-time-share shortcut vs explicit PF slot loop (40 cells)",
+    out.append(Check("full-buffer capacity: PF equilibrium (proportional response) vs explicit PF slot loop (40 cells)",
                      "equal", f"{100 * rel:.2f} % apart", "1 %", "Kelly 1997 (PF with static rates)", cmd, rel <= 0.01))
     return out
 

@@ -100,17 +100,18 @@ def test_lost_messages_and_undetected_preambles_fail_the_procedure():
 def test_the_uplink_budget_of_a_preamble():
     # TR 38.821 eq. 6.1.3.1-1 for the uplink: SNR = P - PL + G/T - k - 10 log10(B): 23 dBm, 160 dB, 1.1 dB/K,
     # 1.08 MHz -> -7 - 160 + 1.1 + 228.6 - 60.33 = 2.37 dB
-    cfg = config.parse_study('[access]\npreamble_detection = "snr"\n').scenario()
+    cfg = config.parse_study('[access]\npreamble_detection = "snr"\nmessage_decoding = "always"\n').scenario()
     radio = access.access_radio(cfg, np.array([1e-16]), np.array([1.0]))
     k = 10 * np.log10(1.380649e-23)  # -228.6 dBW/K/Hz
     assert radio.snr_max_db[0] == pytest.approx(-7.0 - 160.0 + 1.1 - k - 10 * np.log10(1.08e6), abs=1e-9)
     # the open-loop target (-100 dBm at the 30 dBi connector, noise k T B with T = 30 - 1.1 dB(K)): 9.4 dB
     assert radio.target_snr_db == pytest.approx(-100.0 - (k + 30 + 28.9 + 10 * np.log10(1.08e6)), abs=1e-9)
     assert radio.msg_ok is None
-    cfg = config.parse_study('[access]\nmessage_decoding = "sinr"\n').scenario()
+    cfg = config.parse_study('[access]\npreamble_detection = "always"\nmessage_decoding = "sinr"\n').scenario()
     radio = access.access_radio(cfg, np.array([1e-16, 1e-16]), 10 ** (np.array([-7.0, -6.9]) / 10))
     assert radio.snr_max_db is None and radio.msg_ok.tolist() == [False, True]  # CQI 1's point: -6.936 dB
-    assert access.access_radio(config.parse_study("").scenario(), np.ones(1), np.ones(1)) is None
+    off = '[access]\npreamble_detection = "always"\nmessage_decoding = "always"\n'
+    assert access.access_radio(config.parse_study(off).scenario(), np.ones(1), np.ones(1)) is None
 
 
 def test_a_study_selects_the_access_options_end_to_end(tmp_path):
@@ -120,8 +121,9 @@ def test_a_study_selects_the_access_options_end_to_end(tmp_path):
 
     text = (ROOT / "tests" / "small_paper.toml").read_text()
     succ = {}
-    for name, extra in (("default", ""), ("radio", 'preamble_detection = "snr"\nmessage_decoding = "sinr"\n'
-                                                  'handover_access = "contention_free"\n')):
+    for name, extra in (("default", 'preamble_detection = "always"\nmessage_decoding = "always"\n'),
+                        ("radio", 'preamble_detection = "snr"\nmessage_decoding = "sinr"\n'
+                                  'handover_access = "contention_free"\n')):
         study = tmp_path / f"{name}.toml"
         study.write_text(text.replace("[access]\n", "[access]\n" + extra, 1) if "[access]\n" in text
                          else text + "\n[access]\n" + extra)

@@ -101,6 +101,8 @@ def test_matrices_are_the_snapshots_own(small_matrices):
 def test_interference_from_the_coupling_matches_the_evaluator(small_matrices):
     """A slot's interference at each lit cell from coupling_lin (sum over the other lit links) equals the
     evaluator's (evaluate.frame_radio) for round robin's frame, target and background beams at nominal power."""
+    import dataclasses
+
     from lmcsn_opt import evaluate
     from lmcsn_opt.scheme import make
 
@@ -108,7 +110,10 @@ def test_interference_from_the_coupling_matches_the_evaluator(small_matrices):
     cfg = lmcsn_opt.load_study(study).scenario("ue100")
     m = ms[0]
     dec, _ = make("round_robin", cfg).decide(m.snapshot, None)
-    radio = evaluate.frame_radio(m.snapshot, dec)
+    # the coupling is toward the cell centres: the centre model's interference
+    centre = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, interference_at="centre"))
+    radio = evaluate.frame_radio(dataclasses.replace(m.snapshot, scene=dataclasses.replace(m.snapshot.scene,
+                                                                                           cfg=centre)), dec)
     C, nt = m.coupling_lin, m.n_target_links
     for f in range(dec.n_slots):
         lit = np.flatnonzero(dec.alpha[f])

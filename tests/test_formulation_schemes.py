@@ -161,7 +161,10 @@ def test_sca_assoc_scheme_chooses_links_one_per_cell_and_slot():
     assert dec.info.objective > 0.95 * dec.info.bound
     # the scheme's link SNRs (link_snr = points): the effective SNR of the mean SE over each link's sample
     # points lies within the points' SNRs wherever every point clears the evaluator's cut-off, and never above
-    # their mean
+    # their mean, when the program's SE is the evaluator's (a continuous model: under a table the program maps
+    # the table's mean back through its concave surrogate, which the table's steps cross)
+    cfg = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, link_abstraction="attenuated_shannon"))
+    snap = dataclasses.replace(snap, scene=dataclasses.replace(snap.scene, cfg=cfg))
     pts, cand_p = sca.sinr_instance(snap, cfg, 2, "points")
     assert np.array_equal(cand_p, cand) and np.array_equal(pts.coupling.indptr, inst.coupling.indptr)
     S = snap.point_snr_lin[cand].astype(float)

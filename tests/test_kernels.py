@@ -165,13 +165,22 @@ def test_event_kernel_is_the_slot_kernel_on_toys(seed, F, n_slots, backlog):
     assert np.allclose(avg, avg_ref, rtol=1e-9)
 
 
-def test_event_scheduler_on_paper_snapshots_with_session_traffic(paper_snapshot):
+@pytest.mark.parametrize("model", ["attenuated_shannon_centre", "defaults"])
+def test_event_scheduler_on_paper_snapshots_with_session_traffic(paper_snapshot, model):
     # ue300 with its reference traffic, 2 consecutive snapshots (backlogs and PF averages carried): the
-    # event scheduler serves every UE what the slot loop serves, within 0.5 % (measured: identical bits and
-    # active slots), averages within 1e-9
+    # event scheduler serves every UE what the slot loop serves. Under a continuous rate model (the attenuated
+    # Shannon, interference at the centres) within 0.5 % (measured: identical bits and active slots), averages
+    # within 1e-9. Under a table's steps (the defaults), UEs of different points often have exactly equal
+    # rates, and a tie between equal PF metrics may resolve otherwise when the two schedulers' averages differ
+    # in the last bits: a few UEs in 10^4 differ (measured: 6 of 89,832), the cells' and the total served bits
+    # within 1e-3
     import dataclasses
 
     cfg, scene, eph, ues = paper_snapshot
+    if model != "defaults":
+        cfg = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, link_abstraction="attenuated_shannon",
+                                                                 overhead_fraction=0.0, interference_at="centre"))
+        scene = dataclasses.replace(scene, cfg=cfg)
     mk = {m: dataclasses.replace(cfg, user_plane=dataclasses.replace(cfg.user_plane, pf_implementation=m))
           for m in ("event", "slot_loop")}
     st_ = traffic.initial_state(ues, cfg, float(eph.times_s[0]))
@@ -184,10 +193,17 @@ def test_event_scheduler_on_paper_snapshots_with_session_traffic(paper_snapshot)
                                     pf[m]) for m, c in mk.items()}
         a, b = out["event"], out["slot_loop"]
         on = b.served_bits > 0
-        assert on.sum() > 50_000 and np.array_equal(a.served_bits > 0, on)
-        assert np.max(np.abs(a.served_bits[on] / b.served_bits[on] - 1)) <= 0.005
-        assert np.allclose(a.active_s, b.active_s, rtol=0.005)
-        assert np.allclose(a.pf_avg_bps, b.pf_avg_bps, rtol=1e-9)
+        assert on.sum() > 50_000
+        rel = np.abs(a.served_bits[on] / b.served_bits[on] - 1)
+        if model == "defaults":
+            assert (rel > 1e-9).mean() < 1e-3 and (a.served_bits > 0).sum() == pytest.approx(on.sum(), abs=10)
+            cell_a, cell_b = (np.bincount(ues.cell, weights=x.served_bits, minlength=scene.n_cells) for x in (a, b))
+            assert np.allclose(cell_a, cell_b, rtol=1e-3, atol=1.0)
+            assert a.served_bits.sum() == pytest.approx(b.served_bits.sum(), rel=1e-4)
+        else:
+            assert np.array_equal(a.served_bits > 0, on) and rel.max() <= 0.005
+            assert np.allclose(a.active_s, b.active_s, rtol=0.005)
+            assert np.allclose(a.pf_avg_bps, b.pf_avg_bps, rtol=1e-9)
         pf = {m: out[m].pf_avg_bps for m in out}
         st_ = traffic.after_service(st_, req, b.served_bits)
 

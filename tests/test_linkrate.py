@@ -146,11 +146,18 @@ def test_a_study_selects_each_option_end_to_end(tmp_path):
     assert atc["nr_cqi_table1"] > 0 and atc["dvbs2x"] > 0 and atc["nr_cqi_table2"] > 0
 
 
-def test_the_defaults_keep_the_earlier_model():
-    # issue 30's mechanisms are options: by default the rates, interference and random access of before
+def test_the_defaults_are_the_3gpp_choices():
+    # issue 30 item 4: NR CQI table 1 with the 0.174 overhead, the interference at the UE points, preamble
+    # detection and message decoding with the radio; contention-based handover access
     cfg = config.parse_study("").scenario()
     r, a = cfg.radio, cfg.access
-    assert (r.link_abstraction, r.overhead_fraction, r.interference_at) == ("attenuated_shannon", 0.0, "centre")
-    assert (a.preamble_detection, a.message_decoding, a.handover_access) == ("always", "always", "contention")
-    se = linkrate.spectral_efficiency(db(np.array([-11.0, 0.0, 10.0, 30.0])), cfg)
+    assert (r.link_abstraction, r.overhead_fraction, r.interference_at) == ("nr_cqi_table1", 0.174, "points")
+    assert (a.preamble_detection, a.message_decoding, a.handover_access) == ("snr", "sinr", "contention")
+    # CQI 1's point is -6.936 dB (QPSK 78/1024), 10 dB reaches CQI 9 (16QAM 616/1024), 30 dB CQI 15 (64QAM
+    # 948/1024), each times 1 - 0.174
+    se = linkrate.spectral_efficiency(db(np.array([-7.0, -6.9, 10.0, 30.0])), cfg)
+    np.testing.assert_allclose(se, np.array([0.0, 78 * 2 / 1024, 616 * 4 / 1024, 948 * 6 / 1024]) * (1 - 0.174))
+    # the earlier model is one key each away
+    old = config.parse_study('[radio]\nlink_abstraction = "attenuated_shannon"\noverhead_fraction = 0.0\n').scenario()
+    se = linkrate.spectral_efficiency(db(np.array([-11.0, 0.0, 10.0, 30.0])), old)
     assert se.tolist() == [0.0, 0.6 * np.log2(2.0), 0.6 * np.log2(11.0), 4.4]

@@ -147,6 +147,10 @@ def test_sinr_equals_snr_with_one_beam(paper):
     dec = scheme.Decision("one", alpha)
     radio = evaluate.frame_radio(snap, dec)
     c = snap.link_cell[l]
+    assert np.all(radio.interference_lin[0, c] == 0.0) and radio.interference_lin.ndim == 3  # at the points
+    assert np.all(radio.interference_lin[0, np.arange(scene.n_cells) != c] == 0.0)  # dark cells: none
+    centre = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, interference_at="centre"))
+    radio = evaluate.frame_radio(dataclasses.replace(snap, scene=dataclasses.replace(scene, cfg=centre)), dec)
     assert radio.interference_lin[0, c] == 0.0
     assert radio.serve_link[0, c] == l
     # elsewhere the lone beam is pure interference: its received SNR at those cells
