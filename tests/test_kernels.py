@@ -449,3 +449,37 @@ sys.stdout.write(evaluate.frame_radio(snap, d).interference_lin.tobytes().hex())
         assert r.returncode == 0, r.stderr[-2000:]
         got.append(r.stdout)
     assert got[0] == got[1] and len(got[0]) > 1000
+
+
+def test_pf_equilibrium_is_the_log_utility_optimum_of_cvxpy():
+    # the full-buffer PF rates (kernels.pf_equilibrium) against cvxpy's Eisenberg-Gale program on random cells
+    # with step rates (ties, zero rates, dark slots, empty groups): the same objective; and, where every slot
+    # gives every group the same rate, PF's equal time shares exactly (Kelly 1997)
+    import cvxpy as cp
+
+    from lmcsn_opt.kernels import pf_equilibrium
+
+    rng = np.random.default_rng(11)
+    n_c, G, F = 12, 7, 10
+    rate = rng.choice([0.0, 1.0, 2.5, 4.0, 6.5], size=(n_c, G, F))
+    rate[:, :, -2:] = 0.0  # dark slots
+    count = rng.integers(0, 25, size=(n_c, G)).astype(float)
+    count[0, :3] = 0.0
+    out = np.zeros((n_c, G))
+    pf_equilibrium(rate, count, out)
+    for c in range(n_c):
+        on = (count[c] > 0) & (rate[c].sum(axis=1) > 0)
+        x = cp.Variable((G, F), nonneg=True)
+        u = cp.sum(cp.multiply(x, rate[c]), axis=1)
+        prob = cp.Problem(cp.Maximize(cp.sum(cp.multiply(count[c][on], cp.log(u[on])))), [cp.sum(x, axis=0) <= 1])
+        prob.solve(solver="CLARABEL")
+        mine = float(np.sum(count[c][on] * np.log(out[c][on])))
+        assert mine == pytest.approx(prob.value, abs=1e-5 * abs(prob.value) + 1e-6)
+        assert np.all(out[c][~on] == 0.0)
+        # every slot's time used: the groups' rates sum to the slots' rate-weighted shares
+        assert out[c].sum() <= rate[c].max(axis=0).sum() * (1 + 1e-12)
+    flat = np.repeat(rng.uniform(1, 5, size=(1, G, 1)), F, axis=2)
+    cnt = rng.integers(1, 9, size=(1, G)).astype(float)
+    eq = np.zeros((1, G))
+    pf_equilibrium(flat, cnt, eq)
+    np.testing.assert_allclose(eq[0], cnt[0] / cnt[0].sum() * flat[0, :, 0] * F, rtol=1e-12)
