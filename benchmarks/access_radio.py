@@ -18,13 +18,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _variants import run_variant  # noqa: E402
 
-VARIANTS = [
-    ("collisions only (before)", {}),
-    ("+ preamble detection at its SNR", {"preamble_detection": "snr"}),
-    ("+ Msg2/Msg4 at the downlink SINR", {"preamble_detection": "snr", "message_decoding": "sinr"}),
+ALWAYS = {"preamble_detection": "always", "message_decoding": "always", "handover_access": "contention"}
+VARIANTS = [  # every key given: the defaults (detection and decoding with the radio) do not leak into a row
+    ("collisions only (before)", ALWAYS),
+    ("+ preamble detection at its SNR", {**ALWAYS, "preamble_detection": "snr"}),
+    ("+ Msg2/Msg4 at the downlink SINR (the defaults)", {**ALWAYS, "preamble_detection": "snr",
+                                                         "message_decoding": "sinr"}),
     ("+ contention-free handover", {"preamble_detection": "snr", "message_decoding": "sinr",
                                     "handover_access": "contention_free"}),
-    ("contention-free handover alone", {"handover_access": "contention_free"}),
+    ("contention-free handover alone", {**ALWAYS, "handover_access": "contention_free"}),
 ]
 
 
