@@ -714,10 +714,11 @@ def point_interference(row_ptr, row_link, u0, v0, beam, power, weight, link_slot
                                 acc[c, f, p] += delta[p]
 
 
-# pf_equilibrium stops when no group's rate moves by more than PF_EQUILIBRIUM_TOL (relative) in a round: the
-# capacity within 3e-6 of the converged one and 99 % of the groups within 3e-4 on a paper frame, at 65 ms
-PF_EQUILIBRIUM_TOL = 1e-6
-PF_EQUILIBRIUM_MAX_ROUNDS = 500
+# pf_equilibrium stops when no group's rate moves by more than PF_EQUILIBRIUM_TOL (relative) in a round, or after
+# PF_EQUILIBRIUM_MAX_ROUNDS: on paper frames the capacity within 1.2e-4 of the converged one, 99 % of the groups
+# within 1.4 % (the slowest 3 %), 60-120 ms a frame (proportional response converges slowly near ties)
+PF_EQUILIBRIUM_TOL = 1e-5
+PF_EQUILIBRIUM_MAX_ROUNDS = 100
 
 
 @compiled_once
