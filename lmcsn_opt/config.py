@@ -631,6 +631,16 @@ def _check_value(key: str, value: Any, meta) -> Any:
     return value
 
 
+# keys that moved: a study that still names one gets where it went (the old rate model "tr36942_shannon" is
+# radio.link_abstraction = "attenuated_shannon")
+MOVED_KEYS = {
+    "user_plane.rate_model": 'radio.link_abstraction ("tr36942_shannon" is now "attenuated_shannon")',
+    "user_plane.shannon_alpha": "radio.shannon_alpha",
+    "user_plane.sinr_min_db": "radio.sinr_min_db",
+    "user_plane.max_spectral_efficiency_bps_per_hz": "radio.max_spectral_efficiency_bps_per_hz",
+}
+
+
 def _build_section(name: str, cls: type, base, raw: Any, prefix: str):
     key0 = f"{prefix}{name}"
     if not isinstance(raw, dict):
@@ -638,6 +648,8 @@ def _build_section(name: str, cls: type, base, raw: Any, prefix: str):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     updates = {}
     for k, v in raw.items():
+        if f"{name}.{k}" in MOVED_KEYS:
+            raise ConfigError(f"{key0}.{_name(k)}", v, f"moved to {MOVED_KEYS[f'{name}.{k}']} (issue 30)")
         if k not in fields:
             raise ConfigError(f"{key0}.{_name(k)}", v,
                               "a known key of [" + name + "]: " + (listed(fields, k, f"docs/CONFIG.md, [{name}]")

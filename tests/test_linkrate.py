@@ -161,3 +161,18 @@ def test_the_defaults_are_the_3gpp_choices():
     old = config.parse_study('[radio]\nlink_abstraction = "attenuated_shannon"\noverhead_fraction = 0.0\n').scenario()
     se = linkrate.spectral_efficiency(db(np.array([-11.0, 0.0, 10.0, 30.0])), old)
     assert se.tolist() == [0.0, 0.6 * np.log2(2.0), 0.6 * np.log2(11.0), 4.4]
+
+
+MOVED = [("rate_model", '"tr36942_shannon"', "radio.link_abstraction"), ("shannon_alpha", "0.6", "radio.shannon_alpha"),
+         ("sinr_min_db", "-10.0", "radio.sinr_min_db"),
+         ("max_spectral_efficiency_bps_per_hz", "4.4", "radio.max_spectral_efficiency_bps_per_hz")]
+
+
+@pytest.mark.parametrize("key,value,where", MOVED)
+def test_a_moved_user_plane_key_says_where_it_went(key, value, where):
+    from lmcsn_opt.options import ConfigError
+
+    with pytest.raises(ConfigError) as err:
+        config.parse_study(f"[user_plane]\n{key} = {value}\n")
+    assert f"user_plane.{key}" in str(err.value) and f"moved to {where}" in str(err.value)
+    assert "\n" not in str(err.value)
