@@ -26,7 +26,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .inbeam import PF_AVG_FLOOR_BPS, pf_schedule, pf_shares, share_schedule
-from .kernels import angle_tables, pf_equilibrium, point_interference, weighted_rows
+from .kernels import (
+    PF_EQUILIBRIUM_MAX_ROUNDS,
+    PF_EQUILIBRIUM_TOL,
+    angle_tables,
+    pf_equilibrium,
+    point_interference,
+    weighted_rows,
+)
 from .linkrate import lit_rx_rows, spectral_efficiency
 
 if TYPE_CHECKING:  # annotations only (docs/ARCHITECTURE.md, "Layers")
@@ -246,7 +253,8 @@ def full_buffer(snap: Snapshot, decision, radio: FrameRadio, ues) -> FullBuffer:
             rate[c, :, f] = slot_rates(snap, decision, radio, f, np.repeat(c, P), np.tile(pts, c.size)).reshape(c.size,
                                                                                                                 P)
     total = np.empty((nc, P))
-    pf_equilibrium(rate, cnt, total)  # [cell, point] sum over the frame's slots of the group's rate
+    # [cell, point] the group's rate summed over the frame's slots
+    pf_equilibrium(rate, cnt, PF_EQUILIBRIUM_TOL, PF_EQUILIBRIUM_MAX_ROUNDS, total)
     user = np.where(cnt > 0, total / np.maximum(cnt, 1.0), 0.0) / F
     return FullBuffer(total.sum(axis=1) / F, user, cnt.astype(np.int32))
 

@@ -101,7 +101,7 @@ SIGNATURES = {
     "weighted_rows": "s2 s2 s2",
     "point_interference": "i1 i1 s1 s1 f2 f1 s2 u2 u2 i2 s2r s2r s s s i1r i1r i1r f3r s2r s2 i i f3",
     "multiple_angles": "f2 f2 i f3 i",
-    "pf_equilibrium": "f3 f2 f2",
+    "pf_equilibrium": "f3 f2 f i f2",
 }
 
 
@@ -723,7 +723,7 @@ PF_EQUILIBRIUM_MAX_ROUNDS = 100
 
 @compiled_once
 @njit(cache=True, nogil=True)
-def pf_equilibrium(rate, count, out):
+def pf_equilibrium(rate, count, tol, max_rounds, out):
     """The long-run rates of proportional fair with every UE backlogged and rates that repeat with the frame:
     per cell, the time shares x[g, f] of its (sample point) groups g in frame slot f maximising
     sum_g count[g] log(sum_f x[g, f] rate[g, f]) with sum_g x[g, f] <= 1 (Kelly 1997: PF's optimum; the
@@ -731,7 +731,8 @@ def pf_equilibrium(rate, count, out):
     Solved by proportional response (Wu and Zhang, STOC 2007; Zhang, ICALP 2009): bids b[g, f], slot prices
     p[f] = sum_g b[g, f], shares x = b / p, new bids b[g, f] = count[g] x[g, f] rate[g, f] / u[g] with
     u[g] = sum_f x[g, f] rate[g, f], from equal time shares among the UEs with a non-zero rate, until no u
-    moves by more than PF_EQUILIBRIUM_TOL (relative) or PF_EQUILIBRIUM_MAX_ROUNDS rounds; over the slots in
+    moves by more than ``tol`` (relative) or ``max_rounds`` rounds (the evaluator's: PF_EQUILIBRIUM_TOL and
+    PF_EQUILIBRIUM_MAX_ROUNDS); over the slots in
     which some group of the cell has a rate. rate [cell, group, slot] (bit/s; 0 where the group gets nothing or
     the cell is dark), count [cell, group] UEs; out[cell, group] = u: the group's total rate summed over the
     frame's slots (bit/s x slots)."""
@@ -766,7 +767,7 @@ def pf_equilibrium(rate, count, out):
             u[g] = 0.0
             for f in range(m):
                 u[g] += x[g, f] * r[g, f]
-        for _ in range(PF_EQUILIBRIUM_MAX_ROUNDS):
+        for _ in range(max_rounds):
             for f in range(m):  # the bids and, normalised by the slot's price, the new shares
                 price = 0.0
                 for g in range(n_g):
@@ -783,7 +784,7 @@ def pf_equilibrium(rate, count, out):
                 if u[g] > 0.0:
                     moved = max(moved, abs(new - u[g]) / u[g])
                 u[g] = new
-            if moved <= PF_EQUILIBRIUM_TOL:
+            if moved <= tol:
                 break
         for g in range(n_g):
             out[c, g] = u[g]

@@ -457,7 +457,7 @@ def test_pf_equilibrium_is_the_log_utility_optimum_of_cvxpy():
     # gives every group the same rate, PF's equal time shares exactly (Kelly 1997)
     import cvxpy as cp
 
-    from lmcsn_opt.kernels import pf_equilibrium
+    from lmcsn_opt.kernels import PF_EQUILIBRIUM_MAX_ROUNDS, PF_EQUILIBRIUM_TOL, pf_equilibrium
 
     rng = np.random.default_rng(11)
     n_c, G, F = 12, 7, 10
@@ -466,7 +466,10 @@ def test_pf_equilibrium_is_the_log_utility_optimum_of_cvxpy():
     count = rng.integers(0, 25, size=(n_c, G)).astype(float)
     count[0, :3] = 0.0
     out = np.zeros((n_c, G))
-    pf_equilibrium(rate, count, out)
+    pf_equilibrium(rate, count, 1e-12, 100_000, out)  # converged
+    run = np.zeros((n_c, G))
+    pf_equilibrium(rate, count, PF_EQUILIBRIUM_TOL, PF_EQUILIBRIUM_MAX_ROUNDS, run)  # the evaluator's stopping rule
+    assert run.sum() == pytest.approx(out.sum(), rel=1e-3)
     for c in range(n_c):
         on = (count[c] > 0) & (rate[c].sum(axis=1) > 0)
         x = cp.Variable((G, F), nonneg=True)
@@ -481,5 +484,5 @@ def test_pf_equilibrium_is_the_log_utility_optimum_of_cvxpy():
     flat = np.repeat(rng.uniform(1, 5, size=(1, G, 1)), F, axis=2)
     cnt = rng.integers(1, 9, size=(1, G)).astype(float)
     eq = np.zeros((1, G))
-    pf_equilibrium(flat, cnt, eq)
+    pf_equilibrium(flat, cnt, PF_EQUILIBRIUM_TOL, PF_EQUILIBRIUM_MAX_ROUNDS, eq)
     np.testing.assert_allclose(eq[0], cnt[0] / cnt[0].sum() * flat[0, :, 0] * F, rtol=1e-12)

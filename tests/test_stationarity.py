@@ -117,8 +117,10 @@ def _paper_text(lat_deg: tuple, lon_deg: tuple, *more: tuple) -> str:
 
 
 def _reduced(backlog: str, hotspot_ues: int):
+    # the queues' properties do not depend on where the interference is taken: the centre model, faster
     return config.parse_study(_paper_text((28.0, 38.0), (95.0, 105.0), (
-        "ue_per_hotspot_cell = 500", f'ue_per_hotspot_cell = {hotspot_ues}\nbacklog = "{backlog}"'))).scenario("ue100")
+        "ue_per_hotspot_cell = 500", f'ue_per_hotspot_cell = {hotspot_ues}\nbacklog = "{backlog}"'),
+        ("[radio]\n", '[radio]\ninterference_at = "centre"\n'))).scenario("ue100")
 
 
 def _kpis(recs):
