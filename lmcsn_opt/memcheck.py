@@ -84,8 +84,8 @@ B_PG_PAIR = 24  # ... per (satellite, cell) pair its row, cell and order (int64)
 B_PG_BUILD = 650  # snapshot.point_gains_from per (pair, point): vectors, ranges, angles, gains (f64; 210 bytes
 #                   traced at once, measured 650 as the process's high-water mark on the sats case)
 B_PG_FIELD = 8  # ... the shadow-fading field drawn whole [interf, cell, point] (f64)
-B_PT_INTERF = 104  # evaluate._interference_at_points per (slot, cell, point): corrections (f64, padded to 8),
-#                    the sum and its float32 copy
+B_PT_INTERF = 24  # evaluate._interference_at_points per (slot, cell, point): corrections (f64, padded to 8),
+#                   the sum (f64) and its float32 copy (measured 20.4 above the centre model's)
 B_LINK_KEPT = 40  # per link: row, cell, u0, v0, power, SNR
 B_UE_KEPT = 32  # traffic.Ues: cell, point (int64), lat, lon (f64)
 B_UE_DROP = 56  # drop_ues: three uniform draws, lat, lon, point while they are filled

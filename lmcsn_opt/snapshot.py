@@ -533,7 +533,9 @@ class PointGains:
         return int(sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self)))
 
 
-EARTH_RADIUS_MIN_M = 6_356_752.0  # WGS-84 polar radius: the smallest, so the largest turn of the local vertical
+# the smallest radius of curvature of the WGS-84 ellipsoid, b^2 / a (meridional, at the equator): a step d along
+# the surface turns the local vertical by at most d / EARTH_RADIUS_MIN_M
+EARTH_RADIUS_MIN_M = 6_356_752.314_245 ** 2 / 6_378_137.0
 
 
 def point_gains(snap: Snapshot) -> PointGains:
@@ -587,6 +589,8 @@ def point_rx(pg: PointGains, scene: Scene, rows: np.ndarray, cells: np.ndarray, 
     arr = scene.service_array
     beam = angle_tables(u0, v0, float(np.pi * arr.spacing_wl), arr.nx, arr.ny)[:, :, None]  # [8, k, 1]
     q = pg.pair_index(rows, cells)
+    if pg.scale.shape[0] == 0:  # no point sees any satellite
+        return np.zeros((q.size, scene.n_points), dtype=FLOAT)
     t = np.moveaxis(pg.tables[np.maximum(q, 0)], 1, 0)  # [8, k, point]
     out = np.ones(t.shape[1:])
     for c, n in ((0, arr.nx), (4, arr.ny)):

@@ -115,17 +115,25 @@ def test_point_gains_pairs_are_every_pair_a_point_or_the_centre_sees(small):
     assert np.all(np.diff(pg.pair_cell[pg.cell_pair]) >= 0)
 
 
-def test_compiled_points_interference_against_the_numpy_construction(small):
+@pytest.mark.parametrize("frame", ["round_robin", "130 slots, power shares"])
+def test_compiled_points_interference_against_the_numpy_construction(small, frame):
     # the reference: the centre sum of every lit beam, the near pairs (Snapshot.near_pairs) moved to the
-    # points by a sparse product, the serving beam at its points taken out
+    # points by a sparse product, the serving beam at its points taken out; on round robin's frame, and on a
+    # frame of more than two 64-slot words of the slot masks with power shares (weighted beams)
     import scipy.sparse as sp
 
     _, scene, snap, dec = small
+    if frame != "round_robin":
+        alpha = np.concatenate([dec.alpha, dec.alpha[::-1], dec.alpha[:30]])  # 130 slots
+        share = np.random.default_rng(4).uniform(0.2, 1.0, alpha.shape) * alpha
+        dec = scheme.Decision("weighted", alpha, power_share=share)
     radio = evaluate.frame_radio(snap, dec)
     alpha = dec.alpha
     F, nc, P = alpha.shape[0], scene.n_cells, scene.n_points
     ever = np.flatnonzero(alpha.any(axis=0))
     w = alpha[:, ever].astype(float)
+    if dec.power_share is not None:
+        w = w * dec.power_share[:, ever].astype(np.float32)
     rows = snap.rx_rows(ever).astype(float)
     ref = np.repeat((w @ rows)[:, :, None], P, axis=2)
     k, ci = snap.near_pairs(ever, scene.cfg.radio.point_interference_sidelobes)
@@ -134,7 +142,10 @@ def test_compiled_points_interference_against_the_numpy_construction(small):
                          shape=(ever.size, nc * P))
     ref.reshape(F, -1)[:] += (move.T @ w.T).T
     f, c = np.nonzero(radio.serve_link >= 0)
-    want = np.maximum(ref[f, c] - snap.rx_point_pairs(radio.serve_link[f, c], c), 0.0)
+    own = snap.rx_point_pairs(radio.serve_link[f, c], c).astype(float)
+    if dec.power_share is not None:
+        own = own * dec.power_share[f, radio.serve_link[f, c]].astype(np.float32)[:, None]
+    want = np.maximum(ref[f, c] - own, 0.0)
     assert f.size > 1000 and k.size > 10 * ever.size
     np.testing.assert_allclose(radio.interference_lin[f, c], want, rtol=1e-4, atol=1e-5 * np.median(want))
     assert np.all(radio.interference_lin[radio.serve_link < 0] == 0.0)
@@ -186,3 +197,14 @@ def test_points_and_centre_differ_and_points_cost_is_bounded(small):
     # the same interference on the whole (the mean over a cell's points near the centre's), spread over the points
     assert 0.8 < np.median(ratio) < 1.25
     assert np.percentile(ratio, 95) / np.percentile(ratio, 5) > 1.3
+
+
+def test_no_point_seeing_any_satellite_gives_no_point_gains_and_zero_point_snrs(small):
+    _, scene, snap, _ = small
+    high = dataclasses.replace(scene, mask_rad=np.pi / 2)  # nothing is above a 90 deg mask
+    pg = snapshot.point_gains_from(high, 0, snap.sat_pos_m, snap.sat_axes, snap.elevation_rad, snap.slant_m,
+                                   np.zeros_like(snap.visible))
+    assert pg.pair_row.size == 0 and pg.scale.shape == (0, scene.n_points)
+    got = snapshot.point_rx(pg, high, np.array([0, 1]), np.array([3, 4]), snap.link_u0[:2], snap.link_v0[:2],
+                            snap.link_power_w[:2])
+    assert got.shape == (2, scene.n_points) and not got.any()

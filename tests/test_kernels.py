@@ -479,8 +479,7 @@ def test_pf_equilibrium_is_the_log_utility_optimum_of_cvxpy():
         mine = float(np.sum(count[c][on] * np.log(out[c][on])))
         assert mine == pytest.approx(prob.value, abs=1e-5 * abs(prob.value) + 1e-6)
         assert np.all(out[c][~on] == 0.0)
-        # every slot's time used: the groups' rates sum to the slots' rate-weighted shares
-        assert out[c].sum() <= rate[c].max(axis=0).sum() * (1 + 1e-12)
+        assert out[c].sum() <= rate[c].max(axis=0).sum() * (1 + 1e-12)  # no slot gives more than its best rate
     flat = np.repeat(rng.uniform(1, 5, size=(1, G, 1)), F, axis=2)
     cnt = rng.integers(1, 9, size=(1, G)).astype(float)
     eq = np.zeros((1, G))
