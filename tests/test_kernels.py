@@ -320,9 +320,12 @@ def test_warm_up_compiles_the_loops_a_run_calls():
 from lmcsn_opt import kernels
 kernels.warm_up(first=1)
 from lmcsn_opt.cli import main
-import tempfile
+import pathlib, tempfile
 with tempfile.TemporaryDirectory() as d:
-    assert main(["run", r"{ROOT / 'tests' / 'small_paper.toml'}", "--scenario", "ue100", "--snapshots", "1",
+    study = pathlib.Path(d) / "points.toml"  # the default chain: the interference at the UE points
+    study.write_text(pathlib.Path(r"{ROOT / 'tests' / 'small_paper.toml'}").read_text().replace(
+        'interference_at = "centre"', 'interference_at = "points"'))
+    assert main(["run", str(study), "--scenario", "ue100", "--snapshots", "1",
                  "--workers", "1", "--out", d + "/r", "--quiet", "--no-figures"]) == 0
 for name in kernels.SIGNATURES:
     print(name, len(getattr(kernels, name).dispatcher.signatures))
@@ -436,7 +439,9 @@ def test_interference_does_not_depend_on_the_blas_threads():
     code = f"""
 import sys, numpy as np
 from lmcsn_opt import config, orbits, snapshot, scheme, evaluate
+import dataclasses
 cfg = config.load_study(r"{ROOT / 'tests' / 'small_paper.toml'}").scenario("ue100")
+cfg = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, interference_at="points"))
 scene = snapshot.build_scene(cfg)
 snap = snapshot.build_snapshot(scene, orbits.ephemeris_from_config(cfg, 1), 0)
 d, _ = scheme.make("round_robin", cfg).decide(snap, None)

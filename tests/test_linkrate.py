@@ -135,8 +135,8 @@ def test_a_study_selects_each_option_end_to_end(tmp_path):
     for name in LINK_ABSTRACTIONS:
         at = "points" if name.startswith(("nr_", "dvb")) else "centre"
         study = tmp_path / f"{name}.toml"
-        study.write_text(text.replace("[radio]\n", f'[radio]\nlink_abstraction = "{name}"\ninterference_at = "{at}"\n'
-                                      "overhead_fraction = 0.174\n", 1))
+        study.write_text(text.replace('interference_at = "centre"\n', f'link_abstraction = "{name}"\n'
+                                      f'interference_at = "{at}"\noverhead_fraction = 0.174\n', 1))
         run = run_study(study, scenario="ue100", schemes=["round_robin"], snapshots=1, out=tmp_path / name,
                         open_tables=False, figures=False)
         rows = [r for r in csv.DictReader(open(run / "kpis.csv")) if r["kpi"] == "area_traffic_capacity"]
